@@ -1,0 +1,1 @@
+"""The only layer that knows HTTP: thin routers, dependencies, the WebSocket."""

@@ -1,0 +1,5 @@
+import sys
+
+from opencpm.cli import main
+
+sys.exit(main())

@@ -1,0 +1,9 @@
+"""`opencpm` subcommands of this area (see cli/__init__.py)."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def register(commands: argparse._SubParsersAction) -> None:
+    """Add this area's subcommands. Filled in by the area's owner."""

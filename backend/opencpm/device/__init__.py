@@ -1,0 +1,1 @@
+"""Talks to GRBL 1.1 controllers over serial; knows nothing about patients."""

@@ -1,0 +1,1 @@
+"""Business rules: SQLAlchemy models, pydantic schemas and services, one folder per feature."""

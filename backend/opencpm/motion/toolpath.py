@@ -1,0 +1,122 @@
+"""The resolved form of a G-code program: what the machine will actually trace.
+
+The parser (`gcode.py`) turns text into a `Toolpath`: absolute millimetre coordinates relative
+to the workpiece zero, units and distance modes already resolved, every move tagged with the
+1-based number of the source line it came from. The envelope check (`envelope.py`) and the
+planner simulation (`planner.py`) work on this form only, so they never re-parse G-code and
+agree by construction on what a program means.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+Point = tuple[float, float]
+
+
+@dataclass(frozen=True, slots=True)
+class Linear:
+    """A straight move. `feed` is the requested feed in mm/min; None means a rapid (G0),
+    which GRBL runs at the axes' max rate."""
+
+    line: int
+    start: Point
+    end: Point
+    feed: float | None
+
+    @property
+    def rapid(self) -> bool:
+        return self.feed is None
+
+    @property
+    def length(self) -> float:
+        return math.hypot(self.end[0] - self.start[0], self.end[1] - self.start[1])
+
+
+@dataclass(frozen=True, slots=True)
+class Arc:
+    """A circular move in the X-Y plane (G17) about `center`. `start == end` is a full circle.
+    Arcs given in the R form are resolved to their centre by the parser."""
+
+    line: int
+    start: Point
+    end: Point
+    center: Point
+    clockwise: bool
+    feed: float
+
+    @property
+    def radius(self) -> float:
+        return math.hypot(self.start[0] - self.center[0], self.start[1] - self.center[1])
+
+    @property
+    def sweep(self) -> float:
+        """Signed swept angle in radians: negative clockwise, positive counter-clockwise,
+        +-2*pi for a full circle (GRBL's convention for coincident start and end)."""
+        a0 = math.atan2(self.start[1] - self.center[1], self.start[0] - self.center[0])
+        a1 = math.atan2(self.end[1] - self.center[1], self.end[0] - self.center[0])
+        delta = a1 - a0
+        if self.clockwise:
+            if delta >= -1e-12:
+                delta -= 2 * math.pi
+        elif delta <= 1e-12:
+            delta += 2 * math.pi
+        return delta
+
+    @property
+    def length(self) -> float:
+        return abs(self.sweep) * self.radius
+
+
+@dataclass(frozen=True, slots=True)
+class Dwell:
+    """G4: stay at `at` for `seconds` (after the planner has drained)."""
+
+    line: int
+    at: Point
+    seconds: float
+
+
+@dataclass(frozen=True, slots=True)
+class Pause:
+    """M0: program pause; the machine waits for the operator's resume."""
+
+    line: int
+    at: Point
+
+
+Move = Linear | Arc | Dwell | Pause
+
+
+@dataclass(frozen=True, slots=True)
+class Diagnostic:
+    """A warning or an error about one source line (1-based; 0 = the program as a whole).
+    `code` is a stable machine-readable kind, `message` is for a therapist to read."""
+
+    line: int
+    message: str
+    code: str = "invalid"
+
+    def as_dict(self) -> dict[str, object]:
+        return {"line": self.line, "message": self.message, "code": self.code}
+
+
+@dataclass(slots=True)
+class Toolpath:
+    """A parsed program.
+
+    `moves` are in source order. `lines` are the cleaned lines to stream to GRBL (comments and
+    spaces stripped, Z words removed), and `line_numbers[i]` is the source line of `lines[i]`.
+    A toolpath with errors must never be streamed.
+    """
+
+    moves: list[Move] = field(default_factory=list)
+    lines: list[str] = field(default_factory=list)
+    line_numbers: list[int] = field(default_factory=list)
+    warnings: list[Diagnostic] = field(default_factory=list)
+    errors: list[Diagnostic] = field(default_factory=list)
+
+    @property
+    def ok(self) -> bool:
+        return not self.errors
