@@ -1,0 +1,420 @@
+"""Limits: the allowed box and the exact extent of a program, with therapist-readable violations.
+
+Three limits bound every direction of motion, and the tightest one wins:
+  1. the patient's pain-free limit (degrees, per movement; optional),
+  2. the anatomical maximum of the movement (`kinematics.ANATOMICAL_MAX_DEG`, always),
+  3. the machine's travel (mm, from the device profile).
+Converted to millimetres with the device's lever arm and treated side, they give `allowed_box`.
+
+`check` proves a parsed program stays inside that box. The extent of a move is exact: a line's
+extremes are its endpoints, an arc's are its endpoints plus every axis extreme (0, 90, 180 and
+270 degrees about its centre) its sweep crosses, so a full circle counts all four. GRBL cuts arcs
+into chords whose vertices lie on the circle, so the true arc bounds what the machine traces.
+
+Speed is checked too. A feed (G1/G2/G3) above the patient's max feed, the caller's `max_feed`
+or the machine's max rate is a violation (GRBL would silently clamp the last one, so the
+session would not run as prescribed). A rapid (G0) has no feed: GRBL runs it at the axes' max
+rate (along a diagonal, faster than either axis' rate, as GRBL's planner allows), so a rapid
+that actually moves is a violation whenever that speed exceeds the patient's max feed or
+`max_feed`. Programs should reach their points with G1 when a patient's speed is capped.
+
+Violation tolerance is 1e-6 mm: writers of G-code (the compiler) must round towards zero.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from enum import StrEnum
+from typing import Annotated
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from opencpm.motion.geometry import Axis, Box, DeviceProfile, Movement, Side
+from opencpm.motion.gcode import format_number, parse_program
+from opencpm.motion.kinematics import (
+    REACHABLE_LIMIT_DEG,
+    anatomical_cap,
+    angle_for_mm,
+    mm_for_angle,
+    movement_label,
+)
+from opencpm.motion.toolpath import Arc, Diagnostic, Dwell, Linear, Move, Pause, Point, Toolpath
+
+TOLERANCE_MM = 1e-6
+TOLERANCE_FEED = 1e-6
+
+Degrees = Annotated[float, Field(ge=0, allow_inf_nan=False)]
+FeedRate = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+
+
+class PatientLimits(BaseModel):
+    """A patient's own limits, as found with the therapist (DOMAIN.md section 6).
+
+    `pain_free_deg` maps a movement to its largest pain-free angle in degrees; a movement left
+    out is bounded only by its anatomical maximum. `max_feed` caps the speed (mm/min)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    pain_free_deg: dict[Movement, Degrees] = Field(default_factory=dict)
+    max_feed: FeedRate | None = None
+
+
+class LimitSource(StrEnum):
+    PAIN_FREE = "pain-free"
+    ANATOMICAL = "anatomical"
+    TRAVEL = "machine travel"
+
+
+@dataclass(frozen=True, slots=True)
+class DirectionLimit:
+    """How far one axis may go in one direction, and which limit decides it."""
+
+    axis: Axis
+    sign: int  # +1 or -1
+    movement: Movement
+    mm: float  # allowed displacement magnitude, >= 0
+    degrees: float  # the movement angle at that displacement
+    source: LimitSource
+
+
+@dataclass(frozen=True, slots=True)
+class LimitViolation:
+    """One move going beyond one direction's limit (the structured form of a violation)."""
+
+    line: int
+    axis: Axis
+    movement: Movement
+    reached_mm: float  # signed
+    reached_deg: float  # movement angle, >= 0
+    limit_mm: float  # signed
+    limit_deg: float
+    source: LimitSource
+
+
+@dataclass(slots=True)
+class CheckResult:
+    """Outcome of `check`. `violations` include the parser's errors (a program that does not
+    parse cannot run either); `extent` always contains the start point (the workpiece zero)."""
+
+    violations: list[Diagnostic]
+    warnings: list[Diagnostic]
+    extent: Box
+    extent_deg: dict[str, float]
+    allowed: Box
+    limit_violations: list[LimitViolation] = field(default_factory=list)
+
+    @property
+    def ok(self) -> bool:
+        return not self.violations
+
+    def as_dict(self) -> dict[str, object]:
+        return {
+            "ok": self.ok,
+            "violations": [d.as_dict() for d in self.violations],
+            "warnings": [d.as_dict() for d in self.warnings],
+            "extent": self.extent.model_dump(),
+            "extent_deg": dict(self.extent_deg),
+            "allowed": self.allowed.model_dump(),
+        }
+
+
+def direction_limits(
+    profile: DeviceProfile, side: Side, limits: PatientLimits | None = None
+) -> list[DirectionLimit]:
+    """The four directions (+X, -X, +Y, -Y) with their allowed distance and deciding limit."""
+    mapping = profile.axes.for_side(side)
+    pain_free = limits.pain_free_deg if limits else {}
+    result: list[DirectionLimit] = []
+    for axis, travel in ((Axis.X, profile.travel_x), (Axis.Y, profile.travel_y)):
+        movements = mapping.axis(axis)
+        for sign, movement, travel_mm in (
+            (+1, movements.positive, travel.max),
+            (-1, movements.negative, -travel.min),
+        ):
+            candidates: list[tuple[float, LimitSource]] = []
+            if movement in pain_free:
+                candidates.append((_angle_to_mm(pain_free[movement], profile), LimitSource.PAIN_FREE))
+            candidates.append((_angle_to_mm(anatomical_cap(movement), profile), LimitSource.ANATOMICAL))
+            candidates.append((travel_mm, LimitSource.TRAVEL))
+            mm, source = min(candidates, key=lambda c: c[0])  # ties keep the earlier source
+            degrees = abs(angle_for_mm(mm, profile.lever_arm_mm))
+            result.append(DirectionLimit(axis, sign, movement, mm, degrees, source))
+    return result
+
+
+def allowed_box(profile: DeviceProfile, side: Side, limits: PatientLimits | None = None) -> Box:
+    """Patient's pain-free limits ∩ anatomical caps ∩ machine travel, in mm."""
+    reach = {(d.axis, d.sign): d.mm for d in direction_limits(profile, side, limits)}
+    return Box(
+        x_min=-reach[(Axis.X, -1)],
+        x_max=reach[(Axis.X, +1)],
+        y_min=-reach[(Axis.Y, -1)],
+        y_max=reach[(Axis.Y, +1)],
+    )
+
+
+def move_points(move: Move) -> list[Point]:
+    """The points that bound a move: endpoints, plus an arc's axis-extreme crossings."""
+    if isinstance(move, Linear):
+        return [move.start, move.end]
+    if isinstance(move, Arc):
+        return [move.start, move.end, *_arc_extremes(move)]
+    if isinstance(move, (Dwell, Pause)):
+        return [move.at]
+    raise TypeError(f"not a move: {move!r}")
+
+
+def extent(moves: Iterable[Move]) -> Box | None:
+    """The exact bounding box of a sequence of moves, or None when there are none."""
+    xs: list[float] = []
+    ys: list[float] = []
+    for move in moves:
+        for x, y in move_points(move):
+            xs.append(x)
+            ys.append(y)
+    if not xs:
+        return None
+    return Box(x_min=min(xs), x_max=max(xs), y_min=min(ys), y_max=max(ys))
+
+
+def check(
+    toolpath: Toolpath,
+    profile: DeviceProfile,
+    side: Side,
+    limits: PatientLimits | None = None,
+    max_feed: float | None = None,
+) -> CheckResult:
+    """Every way a parsed program would break the limits, line by line.
+
+    `max_feed` (mm/min) is an extra speed cap from the caller (e.g. clinic policy or the CLI),
+    applied on top of the patient's `max_feed` and the machine's max rate."""
+    directions = direction_limits(profile, side, limits)
+    box = allowed_box(profile, side, limits)
+    violations = list(toolpath.errors)
+    warnings = list(toolpath.warnings) + _limit_warnings(profile, side, limits)
+    details: list[LimitViolation] = []
+
+    start: Point = (0.0, 0.0)  # programs start at the workpiece zero
+    xs, ys = [start[0]], [start[1]]
+    speed_caps = _speed_caps(profile, limits, max_feed)
+    for move in toolpath.moves:
+        points = move_points(move)
+        xs.extend(p[0] for p in points)
+        ys.extend(p[1] for p in points)
+        if isinstance(move, (Dwell, Pause)):
+            continue  # they stay where the previous move ended
+        # A move's start is the previous move's end (or the workpiece zero): already judged.
+        reached_points = points[1:]
+        for direction in directions:
+            reached = _reach(reached_points, direction)
+            if reached > direction.mm + TOLERANCE_MM:
+                violation = _violation(move, direction, reached, profile)
+                details.append(violation)
+                violations.append(_describe(move, violation))
+        violations.extend(_feed_violations(move, profile, speed_caps))
+
+    program_extent = Box(x_min=min(xs), x_max=max(xs), y_min=min(ys), y_max=max(ys))
+    return CheckResult(
+        violations=sorted(violations, key=lambda d: d.line),
+        warnings=sorted(warnings, key=lambda d: d.line),
+        extent=program_extent,
+        extent_deg=extent_degrees(program_extent, profile, side),
+        allowed=box,
+        limit_violations=details,
+    )
+
+
+def check_program(
+    text: str,
+    profile: DeviceProfile,
+    side: Side,
+    limits: PatientLimits | None = None,
+    max_feed: float | None = None,
+) -> CheckResult:
+    """Parse and check G-code text in one call."""
+    return check(parse_program(text), profile, side, limits, max_feed)
+
+
+def extent_degrees(box: Box, profile: DeviceProfile, side: Side) -> dict[str, float]:
+    """The largest angle reached in each of the machine's four movements (>= 0), by name."""
+    mapping = profile.axes.for_side(side)
+    lever = profile.lever_arm_mm
+    return {
+        mapping.x.positive.value: abs(angle_for_mm(max(box.x_max, 0.0), lever)),
+        mapping.x.negative.value: abs(angle_for_mm(min(box.x_min, 0.0), lever)),
+        mapping.y.positive.value: abs(angle_for_mm(max(box.y_max, 0.0), lever)),
+        mapping.y.negative.value: abs(angle_for_mm(min(box.y_min, 0.0), lever)),
+    }
+
+
+# --- internals -------------------------------------------------------------------------------
+
+
+def _angle_to_mm(degrees: float, profile: DeviceProfile) -> float:
+    if degrees >= REACHABLE_LIMIT_DEG:
+        return math.inf  # a carriage can never turn the joint that far: the angle cannot bind
+    return mm_for_angle(degrees, profile.lever_arm_mm)
+
+
+def _arc_extremes(arc: Arc) -> list[Point]:
+    """The points where the arc reaches +X, +Y, -X, -Y about its centre within its sweep."""
+    cx, cy = arc.center
+    radius = arc.radius
+    start_angle = math.atan2(arc.start[1] - cy, arc.start[0] - cx)
+    sweep = arc.sweep
+    points: list[Point] = []
+    for quarter in range(4):
+        angle = quarter * math.pi / 2
+        if sweep >= 0:
+            travelled = (angle - start_angle) % (2 * math.pi)
+        else:
+            travelled = (start_angle - angle) % (2 * math.pi)
+        if travelled <= abs(sweep) + 1e-12:
+            points.append((cx + radius * math.cos(angle), cy + radius * math.sin(angle)))
+    return points
+
+
+def _reach(points: list[Point], direction: DirectionLimit) -> float:
+    index = 0 if direction.axis is Axis.X else 1
+    return max(direction.sign * p[index] for p in points)
+
+
+def _violation(
+    move: Move, direction: DirectionLimit, reached: float, profile: DeviceProfile
+) -> LimitViolation:
+    return LimitViolation(
+        line=move.line,
+        axis=direction.axis,
+        movement=direction.movement,
+        reached_mm=direction.sign * reached,
+        reached_deg=abs(angle_for_mm(reached, profile.lever_arm_mm)),
+        limit_mm=direction.sign * direction.mm,
+        limit_deg=direction.degrees,
+        source=direction.source,
+    )
+
+
+def _kind(move: Move) -> str:
+    if isinstance(move, Arc):
+        return "arc"
+    if isinstance(move, Linear) and move.rapid:
+        return "rapid move"
+    return "move"
+
+
+def _describe(move: Move, v: LimitViolation) -> Diagnostic:
+    reached, limit = _degrees_pair(v.reached_deg, v.limit_deg)
+    message = (
+        f"line {v.line}: {_kind(move)} reaches {reached}° {movement_label(v.movement)}, "
+        f"{v.source.value} limit {limit}° "
+        f"({v.axis.value} {format_number(v.reached_mm)} mm, limit {format_number(v.limit_mm)} mm)"
+    )
+    code = {
+        LimitSource.PAIN_FREE: "pain_free_limit",
+        LimitSource.ANATOMICAL: "anatomical_limit",
+        LimitSource.TRAVEL: "travel_limit",
+    }[v.source]
+    return Diagnostic(v.line, message, code)
+
+
+def _degrees_pair(reached: float, limit: float) -> tuple[str, str]:
+    """One decimal, or more when one decimal would print the same number for both."""
+    for decimals in (1, 2, 3, 4):
+        a, b = f"{reached:.{decimals}f}", f"{limit:.{decimals}f}"
+        if a != b:
+            return a, b
+    return f"{reached:.4f}", f"{limit:.4f}"
+
+
+@dataclass(frozen=True, slots=True)
+class _SpeedCap:
+    feed: float
+    source: str  # e.g. "the patient's max feed"
+    applies_to_rapids: bool
+
+
+def _speed_caps(
+    profile: DeviceProfile, limits: PatientLimits | None, max_feed: float | None
+) -> list[_SpeedCap]:
+    caps = [_SpeedCap(profile.max_rate(), "the machine's max rate", applies_to_rapids=False)]
+    if limits is not None and limits.max_feed is not None:
+        caps.append(_SpeedCap(limits.max_feed, "the patient's max feed", applies_to_rapids=True))
+    if max_feed is not None:
+        caps.append(_SpeedCap(max_feed, "the max feed", applies_to_rapids=True))
+    return caps
+
+
+def _feed_violations(move: Move, profile: DeviceProfile, caps: list[_SpeedCap]) -> list[Diagnostic]:
+    if isinstance(move, Linear) and move.rapid:
+        speed = _rapid_speed(move, profile)
+        over = [c for c in caps if c.applies_to_rapids and speed > c.feed + TOLERANCE_FEED]
+        if not over:
+            return []
+        cap = min(over, key=lambda c: c.feed)
+        return [
+            Diagnostic(
+                move.line,
+                f"line {move.line}: rapid move (G0) runs at {format_number(speed)} mm/min, "
+                f"above {cap.source} of {format_number(cap.feed)} mm/min; use G1 with a feed",
+                "feed_limit",
+            )
+        ]
+    feed = move.feed  # type: ignore[union-attr]  # Linear with a feed, or Arc
+    over = [c for c in caps if feed > c.feed + TOLERANCE_FEED]
+    if not over:
+        return []
+    cap = min(over, key=lambda c: c.feed)
+    note = " (GRBL would silently run it slower)" if not cap.applies_to_rapids else ""
+    return [
+        Diagnostic(
+            move.line,
+            f"line {move.line}: feed F{format_number(feed)} is above {cap.source} of "
+            f"{format_number(cap.feed)} mm/min{note}",
+            "feed_limit",
+        )
+    ]
+
+
+def _rapid_speed(move: Linear, profile: DeviceProfile) -> float:
+    """GRBL's rapid rate along a move: the largest speed at which no axis exceeds its max
+    rate (planner.c limit_value_by_axis_maximum)."""
+    length = move.length
+    dx = abs(move.end[0] - move.start[0]) / length
+    dy = abs(move.end[1] - move.start[1]) / length
+    speed = math.inf
+    if dx > 0:
+        speed = min(speed, profile.grbl.max_rate_x / dx)
+    if dy > 0:
+        speed = min(speed, profile.grbl.max_rate_y / dy)
+    return speed
+
+
+def _limit_warnings(
+    profile: DeviceProfile, side: Side, limits: PatientLimits | None
+) -> list[Diagnostic]:
+    if limits is None:
+        return []
+    produced = set(profile.axes.for_side(side).movements())
+    warnings: list[Diagnostic] = []
+    for movement, degrees in limits.pain_free_deg.items():
+        if movement not in produced:
+            warnings.append(
+                Diagnostic(
+                    0,
+                    f"the pain-free limit for {movement_label(movement)} does not apply: "
+                    f"the {profile.kind.value} machine does not produce that movement",
+                    "limit_not_applicable",
+                )
+            )
+        elif degrees > anatomical_cap(movement):
+            warnings.append(
+                Diagnostic(
+                    0,
+                    f"the pain-free limit of {degrees:g}° {movement_label(movement)} is above the "
+                    f"anatomical maximum of {anatomical_cap(movement):g}°, which applies instead",
+                    "limit_above_anatomical",
+                )
+            )
+    return warnings
