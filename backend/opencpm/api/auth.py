@@ -1,0 +1,78 @@
+"""Login, logout and "who am I". The session lives in an HttpOnly cookie; the CSRF token is
+returned in the body and in a readable cookie for the browser to echo in a header."""
+
+from __future__ import annotations
+
+from fastapi import APIRouter, Request, Response, status
+from fastapi.responses import JSONResponse
+
+from opencpm.core.config import Settings
+from opencpm.core.errors import error_response
+from opencpm.core.security import csrf_token_for
+from opencpm.domain.users import service
+from opencpm.domain.users.models import User, UserSession
+from opencpm.domain.users.schemas import LoginRequest, SessionInfo, UserOut
+
+from .deps import CurrentAuth, PasswordsDep, SessionDep, SettingsDep, client_ip
+
+router = APIRouter(prefix="/api/auth", tags=["auth"])
+
+_ERRORS = {401: {"description": "wrong credentials"}, 429: {"description": "throttled"}}
+
+
+def _session_info(settings: Settings, user: User, session: UserSession, token: str) -> SessionInfo:
+    return SessionInfo(
+        user=UserOut.model_validate(user),
+        csrf_token=csrf_token_for(settings, token),
+        expires_at=session.expires_at,
+        idle_timeout_s=settings.session_idle_timeout_minutes * 60,
+    )
+
+
+def _set_cookies(response: Response, settings: Settings, token: str) -> None:
+    max_age = settings.session_absolute_lifetime_hours * 3600
+    common = {"max_age": max_age, "path": "/", "secure": settings.cookie_secure,
+              "samesite": settings.cookie_samesite}
+    response.set_cookie(settings.session_cookie_name, token, httponly=True, **common)  # type: ignore[arg-type]
+    response.set_cookie(settings.csrf_cookie_name, csrf_token_for(settings, token),  # type: ignore[arg-type]
+                        httponly=False, **common)
+
+
+def _clear_cookies(response: Response, settings: Settings) -> None:
+    for name in (settings.session_cookie_name, settings.csrf_cookie_name):
+        response.delete_cookie(name, path="/", secure=settings.cookie_secure,
+                               samesite=settings.cookie_samesite)
+
+
+@router.post("/login", response_model=SessionInfo, responses=_ERRORS)
+def login(
+    body: LoginRequest,
+    request: Request,
+    response: Response,
+    db: SessionDep,
+    settings: SettingsDep,
+    passwords: PasswordsDep,
+) -> SessionInfo | JSONResponse:
+    outcome = service.login(
+        db, settings, passwords,
+        username=body.username, password=body.password,
+        ip_address=client_ip(request), user_agent=request.headers.get("user-agent"),
+    )
+    if isinstance(outcome, service.LoginFailure):
+        # Returned, not raised: the failure counter and the audit record must be committed.
+        return error_response(outcome.error)
+    _set_cookies(response, settings, outcome.token)
+    return _session_info(settings, outcome.user, outcome.session, outcome.token)
+
+
+@router.post("/logout", status_code=status.HTTP_204_NO_CONTENT)
+def logout(auth: CurrentAuth, db: SessionDep, settings: SettingsDep) -> Response:
+    service.logout(db, auth.session, actor=auth.actor)
+    response = Response(status_code=status.HTTP_204_NO_CONTENT)
+    _clear_cookies(response, settings)
+    return response
+
+
+@router.get("/me", response_model=SessionInfo)
+def me(auth: CurrentAuth, settings: SettingsDep) -> SessionInfo:
+    return _session_info(settings, auth.user, auth.session, auth.token)

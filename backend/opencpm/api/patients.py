@@ -1,0 +1,77 @@
+"""Patient records. The ownership rules live in `domain.patients.service`; this router only
+maps HTTP to it. Writes need the staff role (403 for patient logins) before any lookup."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+from fastapi import APIRouter, Path, Query, status
+from pydantic import StringConstraints
+
+from opencpm.core.validation import MAX_DB_INT, SingleLine
+from opencpm.domain.patients import service
+from opencpm.domain.patients.schemas import PatientCreate, PatientOut, PatientPage, PatientUpdate
+
+from .deps import CurrentUser, RequestActor, SessionDep, StaffUser
+
+router = APIRouter(prefix="/api/patients", tags=["patients"])
+
+PatientId = Annotated[int, Path(ge=1, le=MAX_DB_INT)]
+SearchTerm = Annotated[str, StringConstraints(max_length=200), SingleLine]
+
+
+@router.get("", response_model=PatientPage)
+def list_patients(
+    user: CurrentUser,
+    db: SessionDep,
+    q: Annotated[SearchTerm | None, Query(description="part of the name or diagnosis")] = None,
+    include_archived: bool = False,
+    therapist_id: Annotated[int | None, Query(ge=1, le=MAX_DB_INT)] = None,
+    limit: Annotated[int, Query(ge=1, le=100)] = 20,
+    offset: Annotated[int, Query(ge=0, le=1_000_000)] = 0,
+) -> PatientPage:
+    items, total = service.list_patients(
+        db, user,
+        service.PatientQuery(search=q, include_archived=include_archived,
+                             therapist_id=therapist_id, limit=limit, offset=offset),
+    )
+    return PatientPage(items=[PatientOut.model_validate(p) for p in items], total=total,
+                       limit=limit, offset=offset)
+
+
+@router.post("", response_model=PatientOut, status_code=status.HTTP_201_CREATED)
+def create_patient(
+    body: PatientCreate, user: StaffUser, actor: RequestActor, db: SessionDep
+) -> PatientOut:
+    return PatientOut.model_validate(service.create_patient(db, user, body, actor=actor))
+
+
+@router.get("/{patient_id}", response_model=PatientOut)
+def get_patient(
+    patient_id: PatientId, user: CurrentUser, actor: RequestActor, db: SessionDep
+) -> PatientOut:
+    return PatientOut.model_validate(service.view_patient(db, user, patient_id, actor=actor))
+
+
+@router.patch("/{patient_id}", response_model=PatientOut)
+def update_patient(
+    patient_id: PatientId, body: PatientUpdate, user: StaffUser, actor: RequestActor,
+    db: SessionDep,
+) -> PatientOut:
+    return PatientOut.model_validate(
+        service.update_patient(db, user, patient_id, body, actor=actor)
+    )
+
+
+@router.post("/{patient_id}/archive", response_model=PatientOut)
+def archive_patient(
+    patient_id: PatientId, user: StaffUser, actor: RequestActor, db: SessionDep
+) -> PatientOut:
+    return PatientOut.model_validate(service.archive_patient(db, user, patient_id, actor=actor))
+
+
+@router.post("/{patient_id}/restore", response_model=PatientOut)
+def restore_patient(
+    patient_id: PatientId, user: StaffUser, actor: RequestActor, db: SessionDep
+) -> PatientOut:
+    return PatientOut.model_validate(service.restore_patient(db, user, patient_id, actor=actor))

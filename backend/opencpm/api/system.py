@@ -1,0 +1,18 @@
+"""Health check (for Docker and load balancers): the process is up and the database answers."""
+
+from __future__ import annotations
+
+from fastapi import APIRouter
+from sqlalchemy import text
+
+from opencpm import __version__
+
+from .deps import SessionDep
+
+router = APIRouter(prefix="/api", tags=["system"])
+
+
+@router.get("/health")
+def health(db: SessionDep) -> dict[str, str]:
+    db.execute(text("SELECT 1"))
+    return {"status": "ok", "version": __version__}

@@ -1,0 +1,1 @@
+"""Patient records and the rules of who may see and change them."""

@@ -1,0 +1,184 @@
+"""Patient records and who may touch them.
+
+Visibility (one rule, applied in one place, `visible_to`):
+- admin: every patient;
+- therapist: the patients assigned to them;
+- patient: only the record linked to their own login, read-only.
+
+A record you may not see does not exist for you: 404, exactly as for an unknown id, so ids
+cannot be probed. A patient login asking to change anything gets 403 (the role check happens
+before the record is looked up). Records are archived, never deleted.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from sqlalchemy import ColumnElement, false, func, or_, select, true
+from sqlalchemy.orm import Session
+
+from opencpm.core.db import utcnow
+from opencpm.core.errors import Conflict, Forbidden, NotFound, ValidationFailed
+from opencpm.domain.audit.service import Actor, AuditAction, record
+from opencpm.domain.users.models import Role, User
+
+from .models import Patient
+from .schemas import PatientCreate, PatientUpdate
+
+
+def visible_to(user: User) -> ColumnElement[bool]:
+    if user.role is Role.ADMIN:
+        return true()
+    if user.role is Role.THERAPIST:
+        return Patient.therapist_id == user.id
+    if user.role is Role.PATIENT:
+        return Patient.user_id == user.id
+    return false()
+
+
+@dataclass(frozen=True)
+class PatientQuery:
+    search: str | None = None
+    include_archived: bool = False
+    therapist_id: int | None = None
+    limit: int = 20
+    offset: int = 0
+
+
+def list_patients(db: Session, user: User, query: PatientQuery) -> tuple[list[Patient], int]:
+    conditions = [visible_to(user)]
+    if not query.include_archived:
+        conditions.append(Patient.archived_at.is_(None))
+    if query.therapist_id is not None:
+        conditions.append(Patient.therapist_id == query.therapist_id)
+    if query.search:
+        term = query.search.strip()
+        conditions.append(
+            or_(
+                Patient.name.icontains(term, autoescape=True),
+                Patient.diagnosis.icontains(term, autoescape=True),
+            )
+        )
+    total = db.scalar(select(func.count()).select_from(Patient).where(*conditions)) or 0
+    rows = db.scalars(
+        select(Patient)
+        .where(*conditions)
+        .order_by(func.lower(Patient.name), Patient.id)
+        .limit(query.limit)
+        .offset(query.offset)
+    ).all()
+    return list(rows), int(total)
+
+
+def get_patient(db: Session, user: User, patient_id: int) -> Patient:
+    """The patient if `user` may see it, else NotFound (no existence leak)."""
+    patient = db.scalar(select(Patient).where(Patient.id == patient_id, visible_to(user)))
+    if patient is None:
+        raise NotFound(f"no patient with id {patient_id}")
+    return patient
+
+
+def view_patient(db: Session, user: User, patient_id: int, *, actor: Actor) -> Patient:
+    """`get_patient` that leaves a `patient.viewed` audit record."""
+    patient = get_patient(db, user, patient_id)
+    record(db, AuditAction.PATIENT_VIEWED, actor=actor, target_type="patient",
+           target_id=patient.id)
+    return patient
+
+
+def _require_staff(user: User) -> None:
+    if user.role not in (Role.ADMIN, Role.THERAPIST):
+        raise Forbidden("only therapists and administrators change patient records")
+
+
+def _check_therapist(db: Session, editor: User, therapist_id: int | None) -> None:
+    if editor.role is Role.THERAPIST and therapist_id != editor.id:
+        raise Forbidden("a therapist can only assign patients to themselves")
+    if therapist_id is None:
+        return
+    therapist = db.get(User, therapist_id)
+    if therapist is None or therapist.role is not Role.THERAPIST or not therapist.is_active:
+        raise ValidationFailed.field("therapist_id", "must be the id of an active therapist")
+
+
+def _check_login(db: Session, user_id: int | None, patient_id: int | None) -> None:
+    if user_id is None:
+        return
+    login = db.get(User, user_id)
+    if login is None or login.role is not Role.PATIENT:
+        raise ValidationFailed.field("user_id", "must be the id of a user with the patient role")
+    taken = db.scalar(select(Patient.id).where(Patient.user_id == user_id))
+    if taken is not None and taken != patient_id:
+        raise Conflict("this login is already linked to another patient")
+
+
+def create_patient(db: Session, user: User, data: PatientCreate, *, actor: Actor) -> Patient:
+    _require_staff(user)
+    therapist_id = data.therapist_id
+    if user.role is Role.THERAPIST and therapist_id is None:
+        therapist_id = user.id
+    _check_therapist(db, user, therapist_id)
+    _check_login(db, data.user_id, None)
+    patient = Patient(
+        name=data.name,
+        date_of_birth=data.date_of_birth,
+        sex=data.sex,
+        treated_side=data.treated_side,
+        joint=data.joint,
+        diagnosis=data.diagnosis,
+        notes=data.notes,
+        therapist_id=therapist_id,
+        user_id=data.user_id,
+        created_by_id=user.id,
+    )
+    db.add(patient)
+    db.flush()
+    record(db, AuditAction.PATIENT_CREATED, actor=actor, target_type="patient",
+           target_id=patient.id, detail={"therapist_id": therapist_id})
+    return patient
+
+
+def update_patient(
+    db: Session, user: User, patient_id: int, data: PatientUpdate, *, actor: Actor
+) -> Patient:
+    _require_staff(user)
+    patient = get_patient(db, user, patient_id)
+    if patient.is_archived:
+        raise Conflict("the patient is archived; restore the record before editing it")
+    changes = data.model_dump(exclude_unset=True)
+    if "therapist_id" in changes:
+        _check_therapist(db, user, changes["therapist_id"])
+    if "user_id" in changes:
+        _check_login(db, changes["user_id"], patient.id)
+    changed = []
+    for name, value in changes.items():
+        if getattr(patient, name) != value:
+            setattr(patient, name, value)
+            changed.append(name)
+    if changed:
+        db.flush()
+        record(db, AuditAction.PATIENT_UPDATED, actor=actor, target_type="patient",
+               target_id=patient.id, detail={"changed": sorted(changed)})
+    return patient
+
+
+def archive_patient(db: Session, user: User, patient_id: int, *, actor: Actor) -> Patient:
+    _require_staff(user)
+    patient = get_patient(db, user, patient_id)
+    if not patient.is_archived:
+        patient.archived_at = utcnow()
+        db.flush()
+        record(db, AuditAction.PATIENT_ARCHIVED, actor=actor, target_type="patient",
+               target_id=patient.id)
+    return patient
+
+
+def restore_patient(db: Session, user: User, patient_id: int, *, actor: Actor) -> Patient:
+    _require_staff(user)
+    patient = get_patient(db, user, patient_id)
+    if patient.is_archived:
+        patient.archived_at = None
+        db.flush()
+        record(db, AuditAction.PATIENT_RESTORED, actor=actor, target_type="patient",
+               target_id=patient.id)
+    return patient
