@@ -129,7 +129,7 @@ def create_patient(db: Session, user: User, data: PatientCreate, *, actor: Actor
         notes=data.notes,
         therapist_id=therapist_id,
         user_id=data.user_id,
-        created_by_id=user.id,
+        created_by_id=actor.user_id,
     )
     db.add(patient)
     db.flush()
