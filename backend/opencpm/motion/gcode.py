@@ -273,6 +273,12 @@ def _split_words(code: str) -> list[_Word]:
     index = 0
     while index < len(code):
         letter = code[index]
+        if letter == "$" and index == 0:
+            raise _LineError(
+                "unexpected_character",
+                "GRBL system commands ($...) cannot be part of a program: "
+                "the machine is set up and unlocked from OpenCPM's controls",
+            )
         if not ("A" <= letter <= "Z"):
             raise _LineError(
                 "unexpected_character",
