@@ -1,0 +1,535 @@
+"""Routine -> GRBL 1.1 G-code, and the proof that the result stays inside the limits.
+
+`compile_routine` writes one program for a whole routine:
+
+    G21 G90 G17 G94        millimetres, absolute, X-Y plane, feed in mm/min
+    G0 X0 Y0               to the workpiece zero (neutral), as the published programs do
+    ...                    each movement, from neutral back to neutral
+    G4 P<rest_s>           the rest between two movements
+    G0 X0 Y0               back to zero (a no-op: every movement ends there; kept as a guard)
+    M2                     program end
+
+Every line is also described in a side table (`CompiledProgram.trace`: movement, cycle, stroke,
+phase) rather than in comments, so the firmware gets short clean lines and the streamer can still
+map each acknowledged line back to "movement 2, cycle 3, dorsiflexion". Output is deterministic:
+the same routine, machine, side and limits give byte-identical text.
+
+Numbers. Straight-move targets are rounded *towards neutral* onto the machine's step grid
+(1/$100 mm on X, 1/$101 on Y: 0.04 mm on the published machine). GRBL rounds every target to
+whole steps itself, so a target on the grid is executed exactly, and rounding towards neutral
+means the motors never go further than the geometry that was proven: a stroke to a pain-free
+limit lands on the last step inside it. Arcs need their end point on the circle within 5 um
+(GRBL's error:33 check), which the step grid cannot give, so arc end points and centres (and the
+move that leads into an arc) are rounded towards neutral to 0.001 mm instead. Custom programs
+are kept at 0.001 mm for the same reason. No line carries more than 3 decimals or a Z word.
+
+`compile_and_prove` parses its own output with the same parser every program goes through and
+runs the envelope check on it; a program with any violation is never returned, only
+`RoutineRejected` with messages that name the line, the movement, the angle and the limit.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+
+from opencpm.motion import envelope, gcode
+from opencpm.motion.envelope import CheckResult, PatientLimits
+from opencpm.motion.geometry import DeviceProfile, Side
+from opencpm.motion.movements import (
+    ArcStep,
+    CustomSpec,
+    HoldStep,
+    LineStep,
+    MovementError,
+    MovementSpec,
+    PathContext,
+    PauseStep,
+    Phase,
+    Routine,
+    Step,
+    describe,
+    steps_for,
+)
+from opencpm.motion.toolpath import Diagnostic, Point, Toolpath
+
+PREAMBLE = "G21 G90 G17 G94"
+TO_ZERO = "G0 X0 Y0"
+PROGRAM_END = "M2"
+MAX_PROGRAM_LINES = 250_000
+MAX_LINE_CHARS = 79  # GRBL's line buffer (80 bytes including the terminator)
+
+
+@dataclass(frozen=True, slots=True)
+class TraceEntry:
+    """What one line of a compiled program belongs to.
+
+    `line` is 1-based (as in every Diagnostic); `movement_index` is 0-based into
+    `Routine.movements` (None for the preamble, rests and the end); `cycle` is 1-based (None for
+    lead-ins, lead-outs and lines outside movements); `stroke` names the part of the cycle
+    ("dorsiflexion", "back to neutral", "lap", a letter...)."""
+
+    line: int
+    movement_index: int | None
+    movement_type: str | None
+    cycle: int | None
+    stroke: str | None
+    phase: Phase
+
+    def as_dict(self) -> dict[str, object]:
+        return {
+            "line": self.line,
+            "movement_index": self.movement_index,
+            "movement_type": self.movement_type,
+            "cycle": self.cycle,
+            "stroke": self.stroke,
+            "phase": self.phase.value,
+        }
+
+
+@dataclass(frozen=True, slots=True)
+class RoutineDiagnostic:
+    """A problem (or warning) about a routine, placed as precisely as possible: the line of the
+    compiled program (0 if none), the movement (0-based index) and the cycle."""
+
+    message: str
+    code: str
+    line: int = 0
+    movement_index: int | None = None
+    cycle: int | None = None
+
+    def as_dict(self) -> dict[str, object]:
+        return {
+            "line": self.line,
+            "message": self.message,
+            "code": self.code,
+            "movement_index": self.movement_index,
+            "cycle": self.cycle,
+        }
+
+
+class CompileError(ValueError):
+    """The routine cannot be turned into a program (a movement the machine does not produce,
+    a custom program with errors, no room for the letters...)."""
+
+    def __init__(self, diagnostics: Sequence[RoutineDiagnostic]) -> None:
+        self.diagnostics = list(diagnostics)
+        super().__init__("; ".join(d.message for d in self.diagnostics))
+
+
+class RoutineRejected(CompileError):
+    """The program was compiled but would break a limit: it must not run. `warnings` are the
+    non-blocking remarks (e.g. Z words removed from a custom program)."""
+
+    def __init__(
+        self,
+        diagnostics: Sequence[RoutineDiagnostic],
+        warnings: Sequence[RoutineDiagnostic] = (),
+    ) -> None:
+        super().__init__(diagnostics)
+        self.warnings = list(warnings)
+
+
+@dataclass(frozen=True)
+class CompiledProgram:
+    """A compiled routine. `lines[i]` is line i + 1 of `text`; `trace[i]` describes it."""
+
+    text: str
+    lines: tuple[str, ...]
+    trace: tuple[TraceEntry, ...]
+    warnings: tuple[RoutineDiagnostic, ...] = ()
+
+    def entry(self, line: int) -> TraceEntry | None:
+        """The trace entry of a 1-based line number, None if out of range."""
+        return self.trace[line - 1] if 1 <= line <= len(self.trace) else None
+
+    def trace_dicts(self) -> list[dict[str, object]]:
+        return [entry.as_dict() for entry in self.trace]
+
+
+@dataclass(frozen=True)
+class ProvenProgram:
+    """A compiled routine that has been parsed back and checked against the limits with no
+    violation: the only form of a routine that is fit to stream to a machine."""
+
+    program: CompiledProgram
+    toolpath: Toolpath
+    check: CheckResult
+
+    @property
+    def text(self) -> str:
+        return self.program.text
+
+    @property
+    def lines(self) -> tuple[str, ...]:
+        return self.program.lines
+
+    @property
+    def trace(self) -> tuple[TraceEntry, ...]:
+        return self.program.trace
+
+    @property
+    def warnings(self) -> tuple[RoutineDiagnostic, ...]:
+        return self.program.warnings
+
+
+# =========================================================================== compile
+
+
+def compile_routine(
+    routine: Routine,
+    profile: DeviceProfile,
+    side: Side,
+    limits: PatientLimits | None = None,
+) -> CompiledProgram:
+    """The G-code of `routine` on this machine for this treated side.
+
+    `limits` shape the program only where a movement adapts to the allowed range (letters are
+    fitted into it); whether the result respects them is `compile_and_prove`'s job. Raises
+    CompileError for a routine that cannot be made on this machine."""
+    allowed = envelope.allowed_box(profile, side, limits)
+    writer = _Writer(profile)
+    writer.emit(PREAMBLE, _entry(None, None, None, None, Phase.PREAMBLE))
+    writer.emit(TO_ZERO, _entry(None, None, None, None, Phase.PREAMBLE))
+    errors: list[RoutineDiagnostic] = []
+    warnings: list[RoutineDiagnostic] = []
+    for index, spec in enumerate(routine.movements):
+        ctx = PathContext(profile, side, allowed, smooth_default=routine.smooth)
+        try:
+            steps = steps_for(spec, ctx)
+        except MovementError as error:
+            errors.extend(_movement_diagnostic(index, spec, d) for d in error.diagnostics)
+            continue
+        warnings.extend(_movement_diagnostic(index, spec, d) for d in ctx.warnings)
+        writer.movement(index, spec, steps)
+        if routine.rest_s > 0 and index < len(routine.movements) - 1:
+            writer.emit(
+                f"G4 P{gcode.format_number(routine.rest_s)}",
+                _entry(None, None, None, "rest", Phase.REST),
+            )
+        if len(writer.lines) > MAX_PROGRAM_LINES:
+            errors.append(
+                RoutineDiagnostic(
+                    f"the routine is too long: more than {MAX_PROGRAM_LINES} lines of G-code "
+                    f"by movement {index + 1} ({describe(spec)}); use fewer cycles",
+                    "too_long",
+                    movement_index=index,
+                )
+            )
+            break
+    if errors:
+        raise CompileError(errors)
+    writer.emit(TO_ZERO, _entry(None, None, None, None, Phase.RETURN))
+    writer.emit(PROGRAM_END, _entry(None, None, None, None, Phase.END))
+    return writer.result(warnings)
+
+
+def compile_and_prove(
+    routine: Routine,
+    profile: DeviceProfile,
+    side: Side,
+    limits: PatientLimits | None = None,
+    max_feed: float | None = None,
+) -> ProvenProgram:
+    """Compile `routine`, parse the result back and check every move against the patient's
+    pain-free limits, the anatomical maxima, the machine's travel and the feed caps.
+
+    Returns a ProvenProgram only when there is no violation; raises RoutineRejected (violations
+    with the line, movement, cycle, angle and limit) otherwise, CompileError when the routine
+    cannot be compiled at all."""
+    program = compile_routine(routine, profile, side, limits)
+    proof = prove(program, routine, profile, side, limits, max_feed)
+    if proof.violations:
+        raise RoutineRejected(proof.violations, program.warnings)
+    return ProvenProgram(program, proof.toolpath, proof.check)
+
+
+@dataclass(frozen=True)
+class Proof:
+    """The outcome of checking a compiled program: empty `violations` means fit to run."""
+
+    toolpath: Toolpath
+    check: CheckResult
+    violations: list[RoutineDiagnostic] = field(default_factory=list)
+
+
+def prove(
+    program: CompiledProgram,
+    routine: Routine,
+    profile: DeviceProfile,
+    side: Side,
+    limits: PatientLimits | None = None,
+    max_feed: float | None = None,
+) -> Proof:
+    """Parse `program` back and run the envelope check, annotating each violation with the
+    movement and cycle its line belongs to."""
+    toolpath = gcode.parse_program(program.text)
+    result = envelope.check(toolpath, profile, side, limits, max_feed)
+    annotated = [_annotate(d, program, routine) for d in result.violations]
+    return Proof(toolpath, result, annotated)
+
+
+def _annotate(d: Diagnostic, program: CompiledProgram, routine: Routine) -> RoutineDiagnostic:
+    entry = program.entry(d.line)
+    if entry is None or entry.movement_index is None:
+        return RoutineDiagnostic(d.message, d.code, line=d.line)
+    spec = routine.movements[entry.movement_index]
+    where = f"movement {entry.movement_index + 1} ({describe(spec)})"
+    if entry.cycle is not None:
+        where += f", cycle {entry.cycle}"
+    return RoutineDiagnostic(
+        f"{where}: {d.message}",
+        d.code,
+        line=d.line,
+        movement_index=entry.movement_index,
+        cycle=entry.cycle,
+    )
+
+
+def _movement_diagnostic(index: int, spec: MovementSpec, d: Diagnostic) -> RoutineDiagnostic:
+    where = f"movement {index + 1} ({describe(spec)})"
+    return RoutineDiagnostic(f"{where}: {d.message}", d.code, movement_index=index)
+
+
+def _entry(
+    index: int | None, kind: str | None, cycle: int | None, stroke: str | None, phase: Phase
+) -> TraceEntry:
+    return TraceEntry(0, index, kind, cycle, stroke, phase)  # line set by the writer
+
+
+# =========================================================================== smooth strokes
+#
+# The papers drive each stroke with the Bezier profile x(mu) = x_i + (x_f - x_i) s(mu),
+# s(mu) = mu^5 (252 - 1050 mu + 1800 mu^2 - 1575 mu^3 + 700 mu^4 - 126 mu^5). Its velocity is
+# s'(mu) = 1260 mu^4 (1 - mu)^5: zero velocity, acceleration and higher derivatives at both
+# ends (four at the start, five at the stop, so the profile is slightly asymmetric: it peaks
+# at mu = 4/9 with 2.60 times the mean speed, and eases out more gently than it starts).
+# GRBL cannot follow a polynomial, but it runs a sequence of G1 segments with their own feeds,
+# blending them with its constant acceleration ($120/$121). So a smooth stroke becomes a
+# staircase of feeds:
+#
+# - The requested feed F is the *peak* speed (the patient's cap applies to the fastest point),
+#   so the stroke lasts T = 2.60 * D / F, 2.6 times as long as at a constant F.
+# - Segment boundaries are where the normalised velocity s'(mu) / s'(4/9) crosses the levels
+#   (j - 1/2) / SMOOTH_LEVELS, j = 1..SMOOTH_LEVELS, once on the way up and once on the way
+#   down: consecutive feeds differ by about 1/SMOOTH_LEVELS of the peak (12.5 % with 8 levels),
+#   which GRBL's acceleration bridges in a fraction of a second (at most 0.2 s for a
+#   2000 mm/min peak at 20 mm/s^2), so the speed rises and falls in small steps, not one jump.
+# - Each segment's end point is the profile's position at its boundary time, and its feed is
+#   its length divided by its share of T: the machine is where the Bezier profile says at every
+#   boundary, and the stroke's total time is T (plus GRBL's brief ramps).
+# - Boundaries closer than SMOOTH_MIN_SEGMENT_MM are merged (from the ends inwards, where the
+#   profile crawls): a segment of a step or two would only add lines, and GRBL's 15-block
+#   look-ahead needs segments of some length to keep its speed.
+# - Feeds never exceed F, and never go below GRBL's 1 mm/min minimum.
+
+SMOOTH_LEVELS = 8
+SMOOTH_MIN_SEGMENT_MM = 0.5
+BEZIER_PEAK_MU = 4.0 / 9.0
+GRBL_MIN_FEED = 1.0
+
+
+def bezier_position(mu: float) -> float:
+    """s(mu) of DOMAIN.md section 4: 0 at mu = 0, 1 at mu = 1."""
+    return mu**5 * (252 - 1050 * mu + 1800 * mu**2 - 1575 * mu**3 + 700 * mu**4 - 126 * mu**5)
+
+
+def bezier_velocity(mu: float) -> float:
+    """s'(mu) = 1260 mu^4 (1 - mu)^5."""
+    return 1260.0 * mu**4 * (1 - mu) ** 5
+
+
+BEZIER_PEAK = bezier_velocity(BEZIER_PEAK_MU)  # 2.6018...: peak speed / mean speed
+
+
+def _level_crossing(level: float, rising: bool) -> float:
+    """The mu where s'(mu) / BEZIER_PEAK equals `level` (0 < level < 1), on the rising or the
+    falling side of the peak (bisection: s' is monotonic on each side)."""
+    lo, hi = (0.0, BEZIER_PEAK_MU) if rising else (BEZIER_PEAK_MU, 1.0)
+    target = level * BEZIER_PEAK
+    for _ in range(60):
+        mid = (lo + hi) / 2
+        if (bezier_velocity(mid) < target) == rising:
+            lo = mid
+        else:
+            hi = mid
+    return (lo + hi) / 2
+
+
+_LEVELS = [(j - 0.5) / SMOOTH_LEVELS for j in range(1, SMOOTH_LEVELS + 1)]
+_RISING = [_level_crossing(level, True) for level in _LEVELS]  # increasing mu
+_FALLING = [_level_crossing(level, False) for level in reversed(_LEVELS)]  # increasing mu
+
+
+def smooth_boundaries(distance_mm: float) -> list[float]:
+    """The normalised times 0 = mu_0 < ... < mu_n = 1 of the segments of a smooth stroke of
+    this length (see the comment above)."""
+    if distance_mm < 2 * SMOOTH_MIN_SEGMENT_MM:
+        return [0.0, 1.0]
+    min_fraction = SMOOTH_MIN_SEGMENT_MM / distance_mm
+    rising: list[float] = []
+    last = 0.0
+    for mu in _RISING:
+        if bezier_position(mu) - last >= min_fraction:
+            rising.append(mu)
+            last = bezier_position(mu)
+    falling: list[float] = []
+    last = 1.0
+    for mu in reversed(_FALLING):
+        if last - bezier_position(mu) >= min_fraction:
+            falling.insert(0, mu)
+            last = bezier_position(mu)
+    # The top segment (around the peak) must be long enough too.
+    def top_too_short() -> bool:
+        low = bezier_position(rising[-1]) if rising else 0.0
+        high = bezier_position(falling[0]) if falling else 1.0
+        return high - low < min_fraction
+
+    while (rising or falling) and top_too_short():
+        if rising and len(rising) >= len(falling):
+            rising.pop()
+        else:
+            falling.pop(0)
+    return [0.0, *rising, *falling, 1.0]
+
+
+# =========================================================================== writing
+
+
+class _Writer:
+    """Accumulates lines and trace entries, tracking the commanded position in whole
+    micrometres so that "did this axis move" and zero-length moves are judged exactly."""
+
+    def __init__(self, profile: DeviceProfile) -> None:
+        self.profile = profile
+        self.lines: list[str] = []
+        self.trace: list[TraceEntry] = []
+        self.position: tuple[int, int] = (0, 0)  # micrometres
+        self._step_um = (1000.0 / profile.grbl.steps_per_mm_x, 1000.0 / profile.grbl.steps_per_mm_y)
+
+    def emit(self, line: str, entry: TraceEntry) -> None:
+        if len(line) > MAX_LINE_CHARS:  # pragma: no cover - guarded by construction
+            raise AssertionError(f"compiled line over {MAX_LINE_CHARS} characters: {line!r}")
+        self.lines.append(line)
+        self.trace.append(
+            TraceEntry(len(self.lines), entry.movement_index, entry.movement_type,
+                       entry.cycle, entry.stroke, entry.phase)
+        )  # fmt: skip
+
+    def result(self, warnings: Iterable[RoutineDiagnostic]) -> CompiledProgram:
+        text = "\n".join(self.lines) + "\n"
+        return CompiledProgram(text, tuple(self.lines), tuple(self.trace), tuple(warnings))
+
+    # -- quantisation ---------------------------------------------------------------------
+
+    def _on_steps(self, value: float, axis: int) -> int:
+        """`value` mm rounded towards zero onto the axis' step grid, in micrometres, such that
+        the 3-decimal text of it is not further from zero than `value`."""
+        step_um = self._step_um[axis]
+        steps = math.trunc(round(value * 1000.0 / step_um, 6))
+        while True:
+            um = round(steps * step_um)
+            if abs(um) <= abs(value) * 1000.0 + 1e-6 or steps == 0:
+                return um
+            steps -= 1 if steps > 0 else -1
+
+    @staticmethod
+    def _on_microns(value: float) -> int:
+        return math.trunc(round(value * 1000.0, 6))
+
+    def quantise(self, point: Point, fine: bool) -> tuple[int, int]:
+        if fine:
+            return (self._on_microns(point[0]), self._on_microns(point[1]))
+        return (self._on_steps(point[0], 0), self._on_steps(point[1], 1))
+
+    # -- moves ----------------------------------------------------------------------------
+
+    def movement(self, index: int, spec: MovementSpec, steps: Sequence[Step]) -> None:
+        fine_program = isinstance(spec, CustomSpec)
+        for i, step in enumerate(steps):
+            entry = _entry(index, spec.type, step.cycle, step.stroke,
+                           step.phase if not isinstance(step, PauseStep) else Phase.MOTION)  # fmt: skip
+            if isinstance(step, LineStep):
+                leads_into_arc = i + 1 < len(steps) and isinstance(steps[i + 1], ArcStep)
+                target = self.quantise(step.to, fine_program or leads_into_arc)
+                if step.rapid:
+                    self._line("G0", target, None, entry)
+                elif step.smooth:
+                    self._smooth_line(target, step.feed, entry, fine_program or leads_into_arc)
+                else:
+                    self._line("G1", target, step.feed, entry)
+            elif isinstance(step, ArcStep):
+                self._arc(step, entry)
+            elif isinstance(step, HoldStep):
+                if step.seconds > 0:
+                    self.emit(f"G4 P{gcode.format_number(step.seconds)}", entry)
+            else:
+                self.emit("M0", entry)
+
+    def _line(
+        self, code: str, target: tuple[int, int], feed: float | None, entry: TraceEntry
+    ) -> None:
+        if target == self.position:
+            return  # GRBL drops empty blocks; so do we, so the trace stays one line per move
+        words = [code]
+        if target[0] != self.position[0]:
+            words.append(f"X{_mm(target[0])}")
+        if target[1] != self.position[1]:
+            words.append(f"Y{_mm(target[1])}")
+        if feed is not None:
+            words.append(f"F{gcode.format_number(feed)}")
+        self.emit(" ".join(words), entry)
+        self.position = target
+
+    def _smooth_line(
+        self, target: tuple[int, int], peak_feed: float, entry: TraceEntry, fine: bool
+    ) -> None:
+        start = self.position
+        dx_um, dy_um = target[0] - start[0], target[1] - start[1]
+        distance = math.hypot(dx_um, dy_um) / 1000.0
+        if distance == 0.0:
+            return
+        boundaries = smooth_boundaries(distance)
+        if len(boundaries) == 2:
+            # Too short to profile: one move at the profile's mean speed (same duration).
+            self._line("G1", target, _feed(peak_feed / BEZIER_PEAK, peak_feed), entry)
+            return
+        duration_min = distance * BEZIER_PEAK / peak_feed
+        for mu0, mu1 in zip(boundaries, boundaries[1:], strict=False):
+            s = bezier_position(mu1)
+            exact = ((start[0] + dx_um * s) / 1000.0, (start[1] + dy_um * s) / 1000.0)
+            point = target if mu1 == 1.0 else self._between(start, target, exact, fine)
+            length = math.hypot(point[0] - self.position[0], point[1] - self.position[1]) / 1000
+            self._line("G1", point, _feed(length / ((mu1 - mu0) * duration_min), peak_feed), entry)
+
+    def _between(
+        self, start: tuple[int, int], target: tuple[int, int], exact: Point, fine: bool
+    ) -> tuple[int, int]:
+        """An intermediate point of a stroke, quantised but never outside the stroke's own
+        bounding box (so rounding cannot carry it past the stroke's end)."""
+        x, y = self.quantise(exact, fine)
+        lo_x, hi_x = sorted((start[0], target[0]))
+        lo_y, hi_y = sorted((start[1], target[1]))
+        return (min(max(x, lo_x), hi_x), min(max(y, lo_y), hi_y))
+
+    def _arc(self, step: ArcStep, entry: TraceEntry) -> None:
+        end = self.quantise(step.to, fine=True)
+        center = self.quantise(step.center, fine=True)
+        i_um, j_um = center[0] - self.position[0], center[1] - self.position[1]
+        code = "G2" if step.clockwise else "G3"
+        self.emit(
+            f"{code} X{_mm(end[0])} Y{_mm(end[1])} I{_mm(i_um)} J{_mm(j_um)} "
+            f"F{gcode.format_number(step.feed)}",
+            entry,
+        )
+        self.position = end
+
+
+def _mm(micrometres: int) -> str:
+    return gcode.format_number(micrometres / 1000.0)
+
+
+def _feed(feed: float, cap: float) -> float:
+    """A smooth segment's feed: 0.1 mm/min resolution, within [GRBL's minimum, the peak]."""
+    return min(cap, max(GRBL_MIN_FEED, round(feed, 1)))
