@@ -1,9 +1,258 @@
-"""`opencpm` subcommands of this area (see cli/__init__.py)."""
+"""`opencpm serve | migrate | create-user | seed-demo`: running and administering the server.
+
+Every command reads the same `Settings` (OPENCPM_* environment, optional .env) and reports bad
+configuration or an unreachable database as one clear line on stderr with exit code 2 / 1,
+never a traceback.
+"""
 
 from __future__ import annotations
 
 import argparse
+import getpass
+import sys
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from opencpm.core.config import Settings
+
+ROLES = ("admin", "therapist", "patient")
 
 
 def register(commands: argparse._SubParsersAction) -> None:
-    """Add this area's subcommands. Filled in by the area's owner."""
+    serve = commands.add_parser(
+        "serve", help="migrate the database, ensure an admin exists, and serve the app"
+    )
+    serve.add_argument("--host", help="bind address (default: OPENCPM_HOST or 127.0.0.1)")
+    serve.add_argument("--port", type=int, help="bind port (default: OPENCPM_PORT or 8000)")
+    serve.add_argument("--no-migrate", action="store_true", help="skip the migration step")
+    serve.set_defaults(handler=_guarded(_serve))
+
+    migrate = commands.add_parser("migrate", help="upgrade the database schema")
+    migrate.add_argument("revision", nargs="?", default="head",
+                         help="target revision (default: head)")
+    migrate.add_argument("--downgrade", action="store_true",
+                         help="downgrade to REVISION instead (e.g. base)")
+    migrate.set_defaults(handler=_guarded(_migrate))
+
+    create = commands.add_parser("create-user", help="create a user account")
+    create.add_argument("--username", required=True)
+    create.add_argument("--role", required=True, choices=ROLES)
+    create.add_argument("--full-name", default="")
+    source = create.add_mutually_exclusive_group()
+    source.add_argument("--password", help="the password (visible in the process list!)")
+    source.add_argument("--password-stdin", action="store_true",
+                        help="read the password from the first line of standard input")
+    source.add_argument("--generate-password", action="store_true",
+                        help="generate a password and print it once")
+    create.set_defaults(handler=_guarded(_create_user))
+
+    seed = commands.add_parser(
+        "seed-demo", help="add a demo therapist, patient login and patients (idempotent)"
+    )
+    seed.add_argument("--password", default="demo-password",
+                      help="password for the demo accounts (default: demo-password)")
+    seed.set_defaults(handler=_guarded(_seed_demo))
+
+
+def _guarded(handler: Callable[[argparse.Namespace, Settings], int]) -> Callable[..., int]:
+    """Load settings and turn expected failures into one line on stderr."""
+
+    def run(args: argparse.Namespace) -> int:
+        from pydantic import ValidationError
+        from sqlalchemy.exc import OperationalError, SQLAlchemyError
+
+        from opencpm.core.config import Settings
+        from opencpm.core.errors import AppError
+
+        try:
+            settings = Settings()
+        except ValidationError as exc:
+            for error in exc.errors():
+                field = ".".join(str(p) for p in error["loc"]) or "settings"
+                print(f"opencpm: configuration error: {field}: {error['msg']}", file=sys.stderr)
+            return 2
+        try:
+            return handler(args, settings)
+        except ValidationError as exc:
+            for error in exc.errors():
+                field = ".".join(str(p) for p in error["loc"])
+                print(f"opencpm: invalid {field}: {error['msg']}", file=sys.stderr)
+            return 2
+        except AppError as exc:
+            print(f"opencpm: {exc.kind}: {exc.detail}", file=sys.stderr)
+            return 1
+        except OperationalError as exc:
+            reason = str(exc.orig).strip().splitlines()[0] if exc.orig else str(exc)
+            print(f"opencpm: cannot use the database: {reason}", file=sys.stderr)
+            return 1
+        except (SQLAlchemyError, FileNotFoundError) as exc:
+            print(f"opencpm: {type(exc).__name__}: {exc}", file=sys.stderr)
+            return 1
+
+    return run
+
+
+def _migrate_to_head(settings: Settings) -> None:
+    from opencpm.core.db import migrations_dir, run_migrations
+
+    run_migrations(settings.effective_database_url,
+                   script_location=migrations_dir(settings))
+
+
+def _migrate(args: argparse.Namespace, settings: Settings) -> int:
+    from opencpm.core.db import current_revision, downgrade_migrations, migrations_dir, run_migrations
+
+    url = settings.effective_database_url
+    if args.downgrade:
+        downgrade_migrations(url, args.revision, script_location=migrations_dir(settings))
+    else:
+        run_migrations(url, args.revision, script_location=migrations_dir(settings))
+    print(f"database at revision {current_revision(url) or 'base'}")
+    return 0
+
+
+def _ensure_admin(settings: Settings) -> None:
+    from opencpm.core.db import Database
+    from opencpm.core.security import Passwords
+    from opencpm.domain.users.service import ensure_admin
+
+    database = Database.from_settings(settings)
+    try:
+        given = settings.admin_password.get_secret_value() if settings.admin_password else None
+        with database.unit_of_work() as db:
+            generated = ensure_admin(db, Passwords.from_settings(settings),
+                                     username=settings.admin_username, password=given)
+    finally:
+        database.dispose()
+    if generated:
+        _print_once(
+            f"Created the administrator account '{settings.admin_username}'.",
+            f"Password: {generated}",
+            "It is shown only this once: write it down, then change it after logging in.",
+        )
+    elif given:
+        print(f"administrator '{settings.admin_username}' is available "
+              "(password from OPENCPM_ADMIN_PASSWORD)")
+
+
+def _print_once(*lines: str) -> None:
+    width = max(len(line) for line in lines) + 4
+    print("=" * width)
+    for line in lines:
+        print(f"  {line}")
+    print("=" * width, flush=True)
+
+
+def _serve(args: argparse.Namespace, settings: Settings) -> int:
+    import uvicorn
+
+    from opencpm.main import create_app
+
+    if args.host:
+        settings = settings.model_copy(update={"host": args.host})
+    if args.port:
+        settings = settings.model_copy(update={"port": args.port})
+    if not args.no_migrate:
+        _migrate_to_head(settings)
+    _ensure_admin(settings)
+    print(f"OpenCPM on http://{settings.host}:{settings.port}  "
+          f"(API docs: http://{settings.host}:{settings.port}/docs)", flush=True)
+    # One worker on purpose: the device manager in this process owns the serial ports.
+    uvicorn.run(create_app(settings), host=settings.host, port=settings.port, workers=1,
+                log_level="info", proxy_headers=False)
+    return 0
+
+
+def _read_password(args: argparse.Namespace) -> tuple[str, bool]:
+    """(password, generated?)."""
+    from opencpm.core.security import generate_password
+
+    if args.password is not None:
+        return args.password, False
+    if args.password_stdin:
+        return sys.stdin.readline().rstrip("\r\n"), False
+    if args.generate_password or not sys.stdin.isatty():
+        return generate_password(), True
+    first = getpass.getpass("Password: ")
+    if first != getpass.getpass("Repeat password: "):
+        raise _PasswordsDiffer
+    return first, False
+
+
+class _PasswordsDiffer(Exception):
+    pass
+
+
+def _create_user(args: argparse.Namespace, settings: Settings) -> int:
+    from opencpm.core.db import Database
+    from opencpm.core.security import Passwords
+    from opencpm.domain.users.schemas import UserCreate
+    from opencpm.domain.users.service import create_user
+
+    try:
+        password, generated = _read_password(args)
+    except _PasswordsDiffer:
+        print("opencpm: the passwords do not match", file=sys.stderr)
+        return 2
+    data = UserCreate(username=args.username, password=password, role=args.role,
+                      full_name=args.full_name)
+    _migrate_to_head(settings)
+    database = Database.from_settings(settings)
+    try:
+        with database.unit_of_work() as db:
+            user = create_user(db, Passwords.from_settings(settings), data)
+            summary = f"created {user.role.value} '{user.username}' (id {user.id})"
+    finally:
+        database.dispose()
+    print(summary)
+    if generated:
+        _print_once(f"Password for '{data.username}': {password}", "It is shown only this once.")
+    return 0
+
+
+def _seed_demo(args: argparse.Namespace, settings: Settings) -> int:
+    from opencpm.core.db import Database
+    from opencpm.core.security import Passwords
+    from opencpm.domain.audit.service import Actor
+    from opencpm.domain.patients.schemas import PatientCreate
+    from opencpm.domain.patients.service import create_patient
+    from opencpm.domain.users.models import Role
+    from opencpm.domain.users.schemas import UserCreate
+    from opencpm.domain.users.service import create_user, find_user
+
+    _migrate_to_head(settings)
+    _ensure_admin(settings)
+    passwords = Passwords.from_settings(settings)
+    database = Database.from_settings(settings)
+    created: list[str] = []
+    try:
+        with database.unit_of_work() as db:
+            def account(username: str, role: Role, full_name: str) -> Any:
+                user = find_user(db, username)
+                if user is None:
+                    user = create_user(db, passwords, UserCreate(
+                        username=username, password=args.password, role=role,
+                        full_name=full_name))
+                    created.append(f"{role.value} '{username}'")
+                return user
+
+            therapist = account("therapist", Role.THERAPIST, "Demo Therapist")
+            patient_login = account("patient", Role.PATIENT, "Demo Patient")
+            if not created:
+                print("demo data already present")
+                return 0
+            for name, side, joint, login in (
+                ("Ana Demo", "right", "ankle", patient_login),
+                ("Luis Demo", "left", "shoulder", None),
+            ):
+                create_patient(
+                    db, therapist,
+                    PatientCreate(name=name, treated_side=side, joint=joint,
+                                  diagnosis="demo record", user_id=login.id if login else None),
+                    actor=Actor(user_id=therapist.id, username=therapist.username),
+                )
+    finally:
+        database.dispose()
+    print(f"created {', '.join(created)} (password: {args.password}) and 2 demo patients")
+    return 0
