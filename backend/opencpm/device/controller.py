@@ -1,0 +1,1359 @@
+"""One GRBL machine: connection, status polling, program runs, stops, jogs — and typed events.
+
+Public surface (everything else is private; the machine manager, the API and the WebSocket use
+only this):
+
+    Controller(port_url, profile, *, baud=115200, name="machine", poll_hz=10.0, reconnect=True,
+               jog_feed_cap=300.0)
+    start()                    connect in the background; keeps reconnecting with back-off
+    close()                    stop the I/O thread and close the port (idempotent)
+    subscribe(callback) -> unsubscribe()   callback(DeviceEvent), run on the controller's
+                               thread: keep it quick and do not wait in it for commands
+    snapshot() -> ControllerSnapshot       consistent copy of the state; `.as_dict()` JSON-able
+    wait_connected(timeout) -> bool ; wait_for_program(timeout) -> ProgramFinished | None
+    run_program(lines, line_numbers=None, trace=None, label="", *, send_and_wait=False)
+    hold(reason=None) ; resume() ; stop() ; emergency_stop()
+    unlock() ; set_work_zero() ; confirm_position() ; go_to_zero(feed) ; feed_override(percent)
+    acknowledge_settings()
+    jog_step(dx, dy, feed) -> JogRequest ; jog_start(dir_x, dir_y, feed) ; jog_release()
+    set_allowed_box(box | None) ; allowed_box()
+
+Every method is thread-safe. A command not allowed in the current state raises a
+`DeviceError` subclass (errors.py) with a plain message and changes nothing. Commands that need
+GRBL's answer (unlock, set_work_zero) block the caller until it arrives (a few ms), except when
+called from an event callback, where they return without waiting.
+
+How it works. One I/O thread per machine reads the port, parses each line (protocol.py),
+folds it into the state under a lock, and runs the timers: a `?` status poll at `poll_hz` with
+at most ONE request outstanding (never `$G` in the background), the program stream's pump
+(streamer.py, character counting), the continuous jog pump, and the stop sequence. Commands
+from other threads write to the port directly under the same lock, so a hold or an emergency
+stop goes out at once. Events are queued under the lock and delivered by the I/O thread, in
+order, outside the lock.
+
+Safety rules this module owns (see ../shared/GRBL.md for the sender bugs they prevent):
+- After a link loss the run is marked `disconnected` and is never resumed; on reconnect a
+  soft reset stops whatever GRBL still had buffered. A reset that interrupted motion, an
+  ALARM:3 (reset in motion), a hard-limit or homing alarm make the position untrusted: running
+  and going to zero are refused until the operator unlocks and re-zeroes (`set_work_zero`) or
+  confirms the position (`confirm_position`).
+- A settings mismatch between `$$` and the profile blocks runs and jogs until acknowledged.
+- `!` is sent only while GRBL is in Run/Jog; a clean stop is `!` -> wait for Hold:0 (from a
+  report requested after the hold) -> 0x18, so the position is kept and no alarm is raised.
+- Jogs: every target is clamped to the allowed box (work coordinates) before it is sent; feed
+  capped; at most one unacknowledged jog line; 0x85 only after that line's `ok` (no ghost jog).
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Sequence
+from concurrent.futures import Future
+from concurrent.futures import TimeoutError as FutureTimeout
+from dataclasses import dataclass, field
+from typing import Any
+
+from opencpm.motion.geometry import Box, DeviceProfile, GrblSettings
+
+from . import protocol as p
+from .errors import (
+    CommandFailed,
+    DeviceError,
+    InvalidState,
+    NotConnected,
+    PositionUntrusted,
+    ProgramRejected,
+    SettingsNotAcknowledged,
+    TransportError,
+)
+from .events import (
+    AlarmEvent,
+    Connected,
+    ControllerState,
+    DeviceEvent,
+    Disconnected,
+    ErrorEvent,
+    LineError,
+    MessageEvent,
+    Outcome,
+    ProgramFinished,
+    Progress,
+    Reconnecting,
+    SettingDifference,
+    SettingsMismatch,
+    StateChanged,
+    StatusEvent,
+    jsonable,
+)
+from .streamer import DEFAULT_RX_SIZE, LineChannel, ProgramStream, StreamTag
+from .transport import DEFAULT_BAUD, Transport
+
+S = ControllerState
+
+DEFAULT_JOG_FEED_CAP = 300.0  # mm/min: manual moves with a patient on the machine stay slow
+JOG_DT_S = 0.04  # length of one continuous-jog increment, in seconds of motion (jogging.md)
+BANNER_WAIT_S = 0.6  # an UNO prints its banner ~1 s after the DTR reset; others never do
+RESET_BANNER_WAIT_S = 3.0
+COMMAND_TIMEOUT_S = 3.0
+SILENCE_TIMEOUT_S = 3.0  # no byte for this long while polling: "controller not answering"
+HOLD_TIMEOUT_S = 15.0  # a clean stop that never reaches Hold:0 falls back to a reset
+BACKOFF_S = (0.2, 0.5, 1.0, 2.0, 5.0)
+# Alarms after which GRBL's position can no longer be trusted (hard limit, reset in motion,
+# homing failures). A soft limit (2) is preceded by a feed hold: the position is kept.
+POSITION_LOST_ALARMS = frozenset({1, 3, 6, 7, 8, 9, 10})
+# Alarms that leave GRBL deaf until a soft reset ("[MSG:Reset to continue]").
+CRITICAL_ALARMS = frozenset({1, 2, 10})
+
+Callback = Callable[[DeviceEvent], None]
+
+
+@dataclass(frozen=True, slots=True)
+class JogRequest:
+    """What a jog command did: the requested and the (clamped) target in work coordinates,
+    and the line sent (None when the target equals the position: nothing to do)."""
+
+    requested: tuple[float, float]
+    target: tuple[float, float]
+    clamped: bool
+    line: str | None
+
+    def as_dict(self) -> dict[str, Any]:
+        return jsonable(self)
+
+
+@dataclass(frozen=True, slots=True)
+class ProgramSnapshot:
+    label: str
+    lines_total: int
+    lines_sent: int
+    lines_acked: int
+    source_line: int | None
+    trace: Any
+    send_and_wait: bool
+    paused: bool
+    halted: bool
+    halt_reason: str
+    elapsed_s: float
+
+
+@dataclass(frozen=True, slots=True)
+class ControllerSnapshot:
+    """The state of one machine at one moment (see `Controller.snapshot`)."""
+
+    name: str
+    port: str
+    connected: bool
+    responsive: bool
+    state: ControllerState
+    grbl_state: str | None
+    work: tuple[float, float] | None
+    machine: tuple[float, float] | None
+    feed: float | None
+    overrides: tuple[int, int, int] | None
+    program: ProgramSnapshot | None
+    last_program: ProgramFinished | None
+    last_alarm: AlarmEvent | None
+    last_error: ErrorEvent | None
+    settings_mismatch: tuple[SettingDifference, ...]
+    settings_acknowledged: bool
+    position_trusted: bool
+    untrusted_reason: str
+    hold_reason: str
+    allowed_box: Box
+    firmware_version: str | None
+    rx_size: int
+    planner_blocks: int
+    settings: dict[int, float] = field(default_factory=dict)
+
+    @property
+    def can_run(self) -> bool:
+        return (
+            self.connected
+            and self.state is S.IDLE
+            and self.position_trusted
+            and (not self.settings_mismatch or self.settings_acknowledged)
+        )
+
+    def as_dict(self) -> dict[str, Any]:
+        def xy(v: tuple[float, float] | None) -> dict[str, float] | None:
+            return None if v is None else {"x": round(v[0], 4), "y": round(v[1], 4)}
+
+        data = jsonable(self)
+        data["work"], data["machine"] = xy(self.work), xy(self.machine)
+        data["can_run"] = self.can_run
+        data["settings"] = {str(k): v for k, v in self.settings.items()}
+        return data
+
+
+# ---- tags of the lines in flight (besides StreamTag): who waits for the answer ----------------
+
+
+@dataclass(eq=False, slots=True)
+class _CommandTag:
+    text: str
+    future: Future[None]
+
+
+@dataclass(eq=False, slots=True)
+class _JogTag:
+    text: str
+    target: tuple[float, float]
+
+
+@dataclass(slots=True)
+class _ContinuousJog:
+    direction: tuple[float, float]
+    feed: float  # mm/min, already capped
+    released: bool = False
+
+
+@dataclass(slots=True)
+class _Run:
+    stream: ProgramStream
+    started: float | None = None  # monotonic time of the first byte
+    finished: bool = False
+
+
+class Controller:
+    """One GRBL machine behind one port. See the module docstring for the public surface."""
+
+    def __init__(
+        self,
+        port_url: str,
+        profile: DeviceProfile,
+        *,
+        baud: int = DEFAULT_BAUD,
+        name: str = "machine",
+        poll_hz: float = 10.0,
+        reconnect: bool = True,
+        jog_feed_cap: float = DEFAULT_JOG_FEED_CAP,
+    ) -> None:
+        if not 1.0 <= poll_hz <= 20.0:
+            raise ValueError("poll_hz must be between 1 and 20 (GRBL: no more than 5-10 Hz)")
+        self.name = name
+        self.port_url = port_url
+        self.profile = profile
+        self.reconnect = reconnect
+        self.poll_interval = 1.0 / poll_hz
+        self.jog_feed_cap = min(jog_feed_cap, profile.max_rate())
+        self._transport = Transport(port_url, baud)
+
+        self._lock = threading.RLock()
+        self._events: deque[DeviceEvent] = deque()
+        self._subscribers: list[Callback] = []
+        self._thread: threading.Thread | None = None
+        self._closing = threading.Event()
+        self._connected_event = threading.Event()
+        self._program_done = threading.Condition(self._lock)
+
+        # link and firmware
+        self._connected = False
+        self._handshaking = False
+        self._link_broken: str | None = None
+        self._channel = LineChannel(DEFAULT_RX_SIZE)
+        self._version: str | None = None
+        self._planner_blocks = 15
+        self._settings: dict[int, float] = {}
+        self._mismatch: tuple[SettingDifference, ...] = ()
+        self._settings_acknowledged = False
+        self._banner_seen = threading.Event()
+
+        # machine state
+        self._tracker = p.PositionTracker()
+        self._status: p.Status | None = None
+        self._last_overrides: tuple[int, int, int] | None = None
+        self._hold_sent = False  # a `!` went out and no `~`/reset since (reports may lag)
+        self._grbl_state: str | None = None  # "Idle", "Run", ... ; "Alarm" also from ALARM:N
+        self._grbl_sub: int | None = None
+        self._state = S.DISCONNECTED
+        self._unresponsive = False
+        self._last_rx = time.monotonic()
+        self._critical_alarm = False
+        self._position_trusted = True
+        self._untrusted_reason = ""
+        self._last_alarm: AlarmEvent | None = None
+        self._last_error: ErrorEvent | None = None
+        self._hold_reason = ""
+
+        # polling
+        self._poll_sent_at: float | None = None
+        self._next_poll = 0.0
+        self._poll_seq = 0  # number of `?` sent; a report answers the oldest outstanding one
+        self._status_seq = 0  # the poll number the last report answered
+
+        # runs, stops, jogs
+        self._run: _Run | None = None
+        self._last_program: ProgramFinished | None = None
+        self._expected_reset: str | None = None  # "stop" | "emergency" | "unlock" | "connect"
+        self._stop_hold_seq: int | None = None  # waiting for Hold:0 in a report after this poll
+        self._stop_deadline = 0.0
+        self._jog: _ContinuousJog | None = None
+        self._jog_pending: deque[tuple[str, tuple[float, float]]] = deque()
+        self._jog_in_flight: _JogTag | None = None
+        self._jog_target: tuple[float, float] | None = None  # where the last jog line ends
+        self._jog_cancel_pending = False
+        self._jog_idle_seq: int | None = None  # a jog ends at an Idle report after this poll
+        self._allowed_box_override: Box | None = None
+        self._default_box = _default_allowed_box(profile)
+
+    # =========================================================================================
+    # lifecycle and observation
+    # =========================================================================================
+
+    def start(self) -> None:
+        """Start the I/O thread; it connects and keeps reconnecting until `close()`."""
+        with self._lock:
+            if self._thread is not None:
+                return
+            self._closing.clear()
+            self._thread = threading.Thread(target=self._main, name=f"grbl-{self.name}", daemon=True)
+            self._set_state_locked(S.CONNECTING, "starting")
+        self._thread.start()
+
+    def close(self) -> None:
+        """Stop the I/O thread and release the port. Does not move the machine."""
+        self._closing.set()
+        thread = self._thread
+        if thread is not None and thread is not threading.current_thread():
+            thread.join(timeout=5.0)
+        with self._lock:
+            self._transport.close()
+            self._thread = None
+            if self._connected:
+                self._connected = False
+            self._set_state_locked(S.DISCONNECTED, "closed")
+        self._dispatch()
+
+    def __enter__(self) -> Controller:
+        self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    @property
+    def simulator(self) -> Any:
+        """The simulator behind a sim:// URL (None for real ports)."""
+        return self._transport.simulator
+
+    def subscribe(self, callback: Callback) -> Callable[[], None]:
+        with self._lock:
+            self._subscribers.append(callback)
+
+        def unsubscribe() -> None:
+            with self._lock:
+                if callback in self._subscribers:
+                    self._subscribers.remove(callback)
+
+        return unsubscribe
+
+    def wait_connected(self, timeout: float) -> bool:
+        return self._connected_event.wait(timeout)
+
+    def wait_for_program(self, timeout: float) -> ProgramFinished | None:
+        """Block until the current (or last) run has finished; its ProgramFinished event."""
+        deadline = time.monotonic() + timeout
+        with self._program_done:
+            while self._run is not None and not self._run.finished:
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    return None
+                self._program_done.wait(remaining)
+            return self._last_program
+
+    def snapshot(self) -> ControllerSnapshot:
+        with self._lock:
+            work = self._tracker.work
+            machine = self._tracker.machine
+            run = self._run
+            program = None
+            if run is not None and not run.finished:
+                acked, total, source, trace = run.stream.progress()
+                program = ProgramSnapshot(
+                    label=run.stream.label,
+                    lines_total=total,
+                    lines_sent=run.stream.lines_sent,
+                    lines_acked=acked,
+                    source_line=source,
+                    trace=trace,
+                    send_and_wait=run.stream.send_and_wait,
+                    paused=run.stream.paused,
+                    halted=run.stream.halted,
+                    halt_reason=run.stream.halt_reason,
+                    elapsed_s=0.0 if run.started is None else time.monotonic() - run.started,
+                )
+            status = self._status
+            return ControllerSnapshot(
+                name=self.name,
+                port=self.port_url,
+                connected=self._connected,
+                responsive=not self._unresponsive,
+                state=self._state,
+                grbl_state=self._grbl_text(),
+                work=None if work is None else (work[0], work[1]),
+                machine=None if machine is None else (machine[0], machine[1]),
+                feed=None if status is None else status.feed,
+                overrides=self._overrides(),
+                program=program,
+                last_program=self._last_program,
+                last_alarm=self._last_alarm,
+                last_error=self._last_error,
+                settings_mismatch=self._mismatch,
+                settings_acknowledged=self._settings_acknowledged,
+                position_trusted=self._position_trusted,
+                untrusted_reason=self._untrusted_reason,
+                hold_reason=self._hold_reason,
+                allowed_box=self.allowed_box(),
+                firmware_version=self._version,
+                rx_size=self._channel.rx_size,
+                planner_blocks=self._planner_blocks,
+                settings=dict(self._settings),
+            )
+
+    # =========================================================================================
+    # commands
+    # =========================================================================================
+
+    def run_program(
+        self,
+        lines: Sequence[str],
+        line_numbers: Sequence[int] | None = None,
+        trace: Sequence[Any] | None = None,
+        label: str = "",
+        *,
+        send_and_wait: bool = False,
+    ) -> None:
+        """Stream a validated program (cleaned lines, e.g. `Toolpath.lines`). Returns at once;
+        follow it with Progress / ProgramFinished events or `wait_for_program`."""
+        stream = ProgramStream(list(lines), line_numbers, trace, send_and_wait=send_and_wait, label=label)
+        if stream.lines_total == 0:
+            raise ProgramRejected("the program has no lines to send")
+        with self._lock:
+            self._require_ready_to_move("run a program")
+            stream.check_fits(self._channel.rx_size)
+            self._start_run_locked(stream)
+        self._dispatch_if_idle_thread()
+
+    def go_to_zero(self, feed: float) -> None:
+        """Move in a straight line to the workpiece zero at `feed` (capped to the max rate)."""
+        feed = _positive_feed(feed, self.profile.max_rate())
+        with self._lock:
+            self._require_ready_to_move("go to zero")
+            self._start_run_locked(ProgramStream([f"G21G90G1X0Y0F{_fmt(feed)}"], label="go to zero"))
+        self._dispatch_if_idle_thread()
+
+    def hold(self, reason: str | None = None) -> None:
+        """Feed hold: decelerate and keep the position. While jogging: cancel the jog."""
+        with self._lock:
+            self._require_connected()
+            if self._state not in (S.RUNNING, S.JOGGING, S.HOLDING):
+                raise InvalidState(f"nothing to hold: the machine is {self._state.value}")
+            self._hold_reason = reason or "operator hold"
+            if self._jog_active_locked():
+                self._cancel_jog_locked()
+            elif self._run is not None and not self._run.finished:
+                self._run.stream.paused = True
+                # Lines in GRBL's buffer start moving even if the last report said Idle: a
+                # hold then keeps them from starting (Hold:0) until resume or stop.
+                if self._grbl_state in ("Run", "Hold") or not self._channel.empty:
+                    self._send_hold_locked()
+            elif self._grbl_state == "Run":
+                self._send_hold_locked()
+            self._emit_locked(MessageEvent(text=f"hold: {self._hold_reason}", level="warning"))
+            self._poll_now_locked()
+            self._update_state_locked(self._hold_reason)
+        self._dispatch_if_idle_thread()
+
+    def resume(self) -> None:
+        """Resume after a hold (`~`); lines held back by the hold are sent again."""
+        with self._lock:
+            self._require_connected()
+            if self._state is not S.HOLDING and self._state is not S.DOOR:
+                raise InvalidState(f"nothing to resume: the machine is {self._state.value}")
+            if self._stop_hold_seq is not None or self._expected_reset is not None:
+                raise InvalidState("the machine is stopping")
+            if self._grbl_state in ("Hold", "Door") or self._hold_sent:
+                self._write_locked(p.Realtime.CYCLE_START)
+                self._hold_sent = False
+            if self._run is not None and not self._run.finished:
+                self._run.stream.paused = False
+            self._hold_reason = ""
+            self._poll_now_locked()
+            self._pump_locked()
+            self._update_state_locked("resumed")
+        self._dispatch_if_idle_thread()
+
+    def stop(self) -> None:
+        """Clean stop: hold, wait for Hold:0, soft reset. The position is kept, no alarm.
+        Returns at once; the run ends with outcome `stopped`."""
+        with self._lock:
+            self._require_connected()
+            if self._state in (S.ALARM, S.CONNECTING):
+                raise InvalidState(f"cannot stop cleanly in {self._state.value}: use unlock or emergency stop")
+            running = self._run is not None and not self._run.finished
+            in_motion = self._grbl_state in ("Run", "Jog", "Home") or (
+                self._grbl_state == "Hold" and self._grbl_sub != 0
+            )
+            self._halt_run_locked(Outcome.STOPPED, "stopped by the operator")
+            self._drop_jog_locked()
+            if in_motion or (running and not self._channel.empty) or self._hold_sent:
+                # Reset only once a report asked for after the hold shows Hold:0 (or Idle):
+                # a reset while moving would raise ALARM:3 and lose the position.
+                if self._grbl_state != "Hold":
+                    self._send_hold_locked()
+                self._poll_now_locked(force=True)
+                self._stop_hold_seq = self._poll_seq
+                self._stop_deadline = time.monotonic() + HOLD_TIMEOUT_S
+            else:
+                self._soft_reset_locked("stop")
+            self._update_state_locked("stopping")
+        self._dispatch_if_idle_thread()
+
+    def emergency_stop(self) -> None:
+        """Immediate soft reset (0x18). In motion GRBL answers ALARM:3 and the position is
+        lost: unlock and re-zero (or confirm the position) before running again."""
+        with self._lock:
+            self._require_connected()
+            self._halt_run_locked(Outcome.EMERGENCY_STOPPED, "emergency stop")
+            self._drop_jog_locked()
+            self._stop_hold_seq = None
+            self._soft_reset_locked("emergency")
+            self._emit_locked(MessageEvent(text="emergency stop", level="warning"))
+            self._update_state_locked("emergency stop")
+        self._dispatch_if_idle_thread()
+
+    def unlock(self) -> None:
+        """Clear an alarm (`$X`; after a critical alarm a soft reset first)."""
+        with self._lock:
+            self._require_connected()
+            if self._state in (S.RUNNING, S.JOGGING):
+                raise InvalidState(f"cannot unlock while {self._state.value}: stop first")
+            critical = self._critical_alarm
+            if critical:
+                self._banner_seen.clear()
+                self._soft_reset_locked("unlock")
+        if critical and self._waits_allowed():
+            if not self._banner_seen.wait(RESET_BANNER_WAIT_S):
+                raise CommandFailed("the controller did not restart after the reset")
+        self._command("$X", "unlock")
+        with self._lock:
+            self._critical_alarm = False
+            if self._grbl_state == "Alarm":
+                self._grbl_state, self._grbl_sub = "Idle", None
+            self._poll_now_locked()
+            self._update_state_locked("unlocked")
+        self._dispatch_if_idle_thread()
+
+    def set_work_zero(self) -> None:
+        """Make the current position the workpiece zero (`G10 L20 P1 X0 Y0`, sent alone and
+        acknowledged). This is the operator's re-zero: the position is trusted again."""
+        with self._lock:
+            self._require_connected()
+            if self._state is not S.IDLE:
+                raise InvalidState(f"set the zero only while idle (the machine is {self._state.value})")
+        self._command("G10L20P1X0Y0", "set work zero")
+        with self._lock:
+            self._position_trusted, self._untrusted_reason = True, ""
+            self._jog_target = None
+            self._poll_now_locked()
+            self._emit_locked(MessageEvent(text="work zero set at the current position"))
+        self._dispatch_if_idle_thread()
+
+    def confirm_position(self) -> None:
+        """The operator confirms the machine is where the controller thinks it is."""
+        with self._lock:
+            self._require_connected()
+            if self._state is S.ALARM:
+                raise InvalidState("unlock the machine first")
+            self._position_trusted, self._untrusted_reason = True, ""
+            self._emit_locked(MessageEvent(text="position confirmed by the operator"))
+        self._dispatch_if_idle_thread()
+
+    def acknowledge_settings(self) -> None:
+        """Accept the firmware's settings although they differ from the profile."""
+        with self._lock:
+            self._settings_acknowledged = True
+            if self._mismatch:
+                self._emit_locked(MessageEvent(text="firmware settings mismatch acknowledged", level="warning"))
+        self._dispatch_if_idle_thread()
+
+    def feed_override(self, percent: int) -> None:
+        """Set GRBL's feed override (10-200 %) with realtime bytes: reset to 100 %, then
+        +-10 % and +-1 % steps."""
+        if not isinstance(percent, int) or not 10 <= percent <= 200:
+            raise InvalidState("the feed override must be a whole percentage from 10 to 200")
+        with self._lock:
+            self._require_connected()
+            data = bytearray(p.Realtime.FEED_OVR_RESET)
+            delta = percent - 100
+            tens, ones = divmod(abs(delta), 10)
+            data += (p.Realtime.FEED_OVR_PLUS_10 if delta > 0 else p.Realtime.FEED_OVR_MINUS_10) * tens
+            data += (p.Realtime.FEED_OVR_PLUS_1 if delta > 0 else p.Realtime.FEED_OVR_MINUS_1) * ones
+            self._write_locked(bytes(data))
+            self._poll_now_locked()
+
+    # ---- jogging ---------------------------------------------------------------------------
+
+    def allowed_box(self) -> Box:
+        """The box (work coordinates, mm) every jog target is clamped to."""
+        with self._lock:
+            return self._allowed_box_override or self._default_box
+
+    def set_allowed_box(self, box: Box | None) -> None:
+        """Restrict jogs to `box` (e.g. a patient's limits); None: the default safe box
+        (machine travel ∩ anatomical caps of both sides). Always kept inside the travel."""
+        with self._lock:
+            self._allowed_box_override = None if box is None else box.intersect(self.profile.travel)
+
+    def jog_step(self, dx: float, dy: float, feed: float) -> JogRequest:
+        """Jog by (dx, dy) mm at `feed` mm/min (capped), clamped to the allowed box."""
+        if not (math.isfinite(dx) and math.isfinite(dy)):
+            raise InvalidState("the jog distance must be a finite number")
+        feed = _positive_feed(feed, self.jog_feed_cap)
+        with self._lock:
+            self._require_jog_allowed(continuous=False)
+            base = self._jog_base_locked()
+            requested = (base[0] + dx, base[1] + dy)
+            target = _snap_into(self.allowed_box(), requested)
+            clamped = abs(target[0] - requested[0]) > 1e-9 or abs(target[1] - requested[1]) > 1e-9
+            line = self._jog_line(base, target, feed)
+            if line is not None:
+                self._jog_pending.append((line, target))
+                self._jog_target = target
+                self._pump_jog_locked()
+                self._update_state_locked("jog")
+        self._dispatch_if_idle_thread()
+        return JogRequest(requested, target, clamped, line)
+
+    def jog_start(self, dir_x: float, dir_y: float, feed: float) -> None:
+        """Hold-to-run jog in direction (dir_x, dir_y) until `jog_release()` (or the edge of
+        the allowed box): short increments, one unacknowledged line at a time."""
+        norm = math.hypot(dir_x, dir_y) if math.isfinite(dir_x) and math.isfinite(dir_y) else 0.0
+        if norm == 0.0:
+            raise InvalidState("the jog direction must be a non-zero vector")
+        feed = _positive_feed(feed, self.jog_feed_cap)
+        with self._lock:
+            self._require_jog_allowed(continuous=True)
+            self._jog_target = self._jog_base_locked()
+            self._jog = _ContinuousJog((dir_x / norm, dir_y / norm), feed)
+            self._pump_jog_locked()
+            self._update_state_locked("jog")
+        self._dispatch_if_idle_thread()
+
+    def jog_release(self) -> None:
+        """End a hold-to-run (or any) jog: 0x85 after the last jog line's `ok`. Idempotent."""
+        with self._lock:
+            if self._jog_active_locked():
+                self._cancel_jog_locked()
+        self._dispatch_if_idle_thread()
+
+    # =========================================================================================
+    # command helpers (under the lock unless noted)
+    # =========================================================================================
+
+    def _require_connected(self) -> None:
+        if not self._connected or self._handshaking:
+            raise NotConnected(f"{self.name} is not connected ({self._state.value})")
+
+    def _require_ready_to_move(self, what: str) -> None:
+        self._require_connected()
+        if self._state is not S.IDLE:
+            raise InvalidState(f"cannot {what}: the machine is {self._state.value}")
+        if self._mismatch and not self._settings_acknowledged:
+            raise SettingsNotAcknowledged(
+                f"cannot {what}: the firmware's settings differ from the machine profile "
+                f"({'; '.join(d.describe() for d in self._mismatch)}); acknowledge them first"
+            )
+        if not self._position_trusted:
+            raise PositionUntrusted(
+                f"cannot {what}: the position is not trusted ({self._untrusted_reason}); "
+                "re-zero or confirm the position first"
+            )
+
+    def _require_jog_allowed(self, *, continuous: bool) -> None:
+        self._require_connected()
+        if self._mismatch and not self._settings_acknowledged:
+            raise SettingsNotAcknowledged("cannot jog: acknowledge the firmware settings mismatch first")
+        if self._state is S.JOGGING:
+            if self._jog is not None or self._jog_cancel_pending:
+                raise InvalidState("a continuous jog is active: release it first")
+            if continuous:
+                raise InvalidState("wait for the step jog to finish")
+            return
+        if self._state is not S.IDLE:
+            raise InvalidState(f"cannot jog: the machine is {self._state.value}")
+
+    def _waits_allowed(self) -> bool:
+        return threading.current_thread() is not self._thread
+
+    def _command(self, text: str, what: str) -> None:
+        """Send one line alone and wait for its answer (raises CommandFailed on error:N)."""
+        future: Future[None] = Future()
+        with self._lock:
+            self._require_connected()
+            if not self._channel.can_send(text, sync=True):
+                raise InvalidState(f"cannot {what} now: the controller is busy")
+            self._channel.sent(text, _CommandTag(text, future), sync=True)
+            self._write_locked(text.encode("ascii") + b"\n")
+        if not self._waits_allowed():
+            return
+        try:
+            future.result(COMMAND_TIMEOUT_S)
+        except FutureTimeout:
+            raise CommandFailed(f"{what}: the controller did not answer") from None
+
+    def _write_locked(self, data: bytes) -> None:
+        try:
+            self._transport.write(data)
+        except TransportError as error:
+            self._link_broken = str(error)
+            raise NotConnected(f"{self.name}: {error}") from error
+
+    def _soft_reset_locked(self, why: str) -> None:
+        self._expected_reset = why
+        self._hold_sent = False
+        self._write_locked(p.Realtime.SOFT_RESET)
+
+    def _send_hold_locked(self) -> None:
+        self._hold_sent = True
+        self._write_locked(p.Realtime.FEED_HOLD)
+
+    def _poll_now_locked(self, force: bool = False) -> None:
+        if force or self._poll_sent_at is None:
+            self._send_poll_locked(time.monotonic())
+
+    def _start_run_locked(self, stream: ProgramStream) -> None:
+        self._run = _Run(stream)
+        self._hold_reason = ""
+        self._emit_locked(Progress(label=stream.label, lines_acked=0, lines_total=stream.lines_total, source_line=None))
+        self._update_state_locked(f"running {stream.label or 'program'}")
+        self._pump_locked()
+
+    def _halt_run_locked(self, outcome: Outcome, reason: str, alarm: AlarmEvent | None = None) -> None:
+        run = self._run
+        if run is None or run.finished:
+            return
+        run.stream.halt(reason)
+        self._finish_run_locked(outcome, reason, alarm)
+
+    def _finish_run_locked(self, outcome: Outcome, reason: str = "", alarm: AlarmEvent | None = None) -> None:
+        run = self._run
+        if run is None or run.finished:
+            return
+        run.finished = True
+        s = run.stream
+        wall = 0.0 if run.started is None else time.monotonic() - run.started
+        finished = ProgramFinished(
+            machine=self.name,
+            label=s.label,
+            outcome=outcome,
+            lines_total=s.lines_total,
+            lines_sent=s.lines_sent,
+            lines_acked=s.lines_acked,
+            lines_ok=s.lines_ok,
+            wall_s=round(wall, 4),
+            errors=tuple(s.errors),
+            alarm=None if alarm is None else {"code": alarm.code, "message": alarm.meaning},
+            reason=reason,
+        )
+        self._last_program = finished
+        self._emit_locked(finished)
+        self._program_done.notify_all()
+
+    # ---- jog internals ---------------------------------------------------------------------
+
+    def _jog_active_locked(self) -> bool:
+        return (
+            self._jog is not None
+            or bool(self._jog_pending)
+            or self._jog_in_flight is not None
+            or self._jog_idle_seq is not None
+            or self._grbl_state == "Jog"
+        )
+
+    def _jog_base_locked(self) -> tuple[float, float]:
+        """Where the next jog starts: the end of the last jog line while one may still be
+        moving, else the reported work position."""
+        if self._jog_target is not None and (
+            self._jog_in_flight is not None
+            or self._jog_pending
+            or self._grbl_state == "Jog"
+            or self._jog_idle_seq is not None
+        ):
+            return self._jog_target
+        work = self._tracker.work
+        if work is None:
+            raise NotConnected("no position reported yet")
+        return (work[0], work[1])
+
+    @staticmethod
+    def _jog_line(base: tuple[float, float], target: tuple[float, float], feed: float) -> str | None:
+        dx, dy = _trunc3(target[0] - base[0]), _trunc3(target[1] - base[1])
+        if dx == 0.0 and dy == 0.0:
+            return None
+        return f"$J=G21G91X{_fmt(dx)}Y{_fmt(dy)}F{_fmt(feed)}"
+
+    def _pump_jog_locked(self) -> None:
+        """Send the next jog line if none is unacknowledged (jogging.md's rule)."""
+        if self._jog_in_flight is not None or self._jog_cancel_pending or not self._connected:
+            return
+        if not self._jog_pending and self._jog is not None and not self._jog.released:
+            jog = self._jog
+            base = self._jog_target or self._jog_base_locked()
+            step = jog.feed / 60.0 * JOG_DT_S
+            wanted = (base[0] + jog.direction[0] * step, base[1] + jog.direction[1] * step)
+            target = _snap_into(self.allowed_box(), wanted)
+            line = self._jog_line(base, target, jog.feed)
+            if line is None:
+                return  # at the edge of the allowed box: the machine stops there
+            moved = (base[0] + _trunc3(target[0] - base[0]), base[1] + _trunc3(target[1] - base[1]))
+            self._jog_pending.append((line, moved))
+        if not self._jog_pending:
+            return
+        line, target = self._jog_pending[0]
+        if not self._channel.can_send(line):
+            return
+        self._jog_pending.popleft()
+        tag = _JogTag(line, target)
+        self._channel.sent(line, tag)
+        self._jog_in_flight = tag
+        self._jog_target = target
+        self._write_locked(line.encode("ascii") + b"\n")
+
+    def _cancel_jog_locked(self) -> None:
+        """Stop jogging: no new lines; 0x85 now if no jog line is unacknowledged, else right
+        after its `ok` (a cancel does not flush GRBL's RX buffer: a line still in it would run
+        after the cancel — the "ghost jog")."""
+        if self._jog is not None:
+            self._jog.released = True
+        self._jog = None
+        self._jog_pending.clear()
+        if self._jog_in_flight is not None:
+            self._jog_cancel_pending = True
+        else:
+            self._send_jog_cancel_locked()
+
+    def _send_jog_cancel_locked(self) -> None:
+        self._jog_cancel_pending = False
+        self._write_locked(p.Realtime.JOG_CANCEL)
+        self._poll_now_locked(force=True)
+        self._jog_idle_seq = self._poll_seq
+
+    def _drop_jog_locked(self) -> None:
+        """Forget jog bookkeeping (a reset follows, which flushes GRBL anyway)."""
+        self._jog = None
+        self._jog_pending.clear()
+        self._jog_cancel_pending = False
+        self._jog_idle_seq = None
+
+    # =========================================================================================
+    # events and state
+    # =========================================================================================
+
+    def _emit_locked(self, event: DeviceEvent) -> None:
+        if not event.machine:
+            object.__setattr__(event, "machine", self.name)
+        self._events.append(event)
+
+    def _dispatch(self) -> None:
+        """Deliver queued events in order, outside the lock."""
+        while True:
+            with self._lock:
+                if not self._events:
+                    return
+                event = self._events.popleft()
+                subscribers = list(self._subscribers)
+            for callback in subscribers:
+                try:
+                    callback(event)
+                except Exception:  # a broken subscriber must not stop the machine's thread
+                    pass
+
+    def _dispatch_if_idle_thread(self) -> None:
+        """Events from commands are delivered by the I/O thread; without one (not started,
+        or closed) deliver them here so that nothing is lost."""
+        if self._thread is None or self._thread is threading.current_thread():
+            self._dispatch()
+
+    def _grbl_text(self) -> str | None:
+        if self._grbl_state is None:
+            return None
+        return self._grbl_state if self._grbl_sub is None else f"{self._grbl_state}:{self._grbl_sub}"
+
+    def _overrides(self) -> tuple[int, int, int] | None:
+        return self._last_overrides
+
+    def _derive_state(self) -> ControllerState:
+        if self._handshaking:
+            return S.CONNECTING
+        if not self._connected:
+            return S.DISCONNECTED
+        if self._unresponsive:
+            return S.ERROR
+        g = self._grbl_state
+        if g == "Alarm":
+            return S.ALARM
+        if g == "Door":
+            return S.DOOR
+        if g == "Hold":
+            return S.HOLDING
+        if g == "Jog":
+            return S.JOGGING
+        if g in ("Run", "Home"):
+            return S.RUNNING
+        run = self._run
+        if run is not None and not run.finished:
+            return S.HOLDING if run.stream.paused else S.RUNNING
+        if self._jog_active_locked():
+            return S.JOGGING
+        return S.IDLE
+
+    def _set_state_locked(self, new: ControllerState, reason: str) -> None:
+        if new is not self._state:
+            old, self._state = self._state, new
+            self._emit_locked(StateChanged(old=old, new=new, reason=reason))
+
+    def _update_state_locked(self, reason: str = "") -> None:
+        self._set_state_locked(self._derive_state(), reason)
+
+    # =========================================================================================
+    # the I/O thread
+    # =========================================================================================
+
+    def _main(self) -> None:
+        attempt = 0
+        while not self._closing.is_set():
+            try:
+                self._connect()
+                attempt = 0
+                self._serve()
+            except (TransportError, NotConnected, CommandFailed) as error:
+                self._on_link_lost(str(error))
+            except Exception as error:  # never let the thread die silently
+                self._on_link_lost(f"internal error: {error!r}")
+            self._dispatch()
+            if self._closing.is_set() or not self.reconnect:
+                break
+            delay = BACKOFF_S[min(attempt, len(BACKOFF_S) - 1)]
+            attempt += 1
+            with self._lock:
+                self._emit_locked(Reconnecting(attempt=attempt, delay_s=delay))
+            self._dispatch()
+            if self._closing.wait(delay):
+                break
+        with self._lock:
+            self._handshaking = False
+            self._set_state_locked(S.DISCONNECTED, "closed" if self._closing.is_set() else "gave up")
+        self._dispatch()
+
+    def _read_and_handle(self) -> None:
+        lines = self._transport.read_lines()
+        now = time.monotonic()
+        with self._lock:
+            if lines:
+                self._last_rx = now
+            for text in lines:
+                self._handle_line(text, now)
+            if self._link_broken is not None:
+                reason, self._link_broken = self._link_broken, None
+                raise TransportError(reason)
+
+    def _connect(self) -> None:
+        with self._lock:
+            self._handshaking = True
+            self._set_state_locked(S.CONNECTING, "connecting")
+            self._transport.open()
+            self._channel.clear()
+            self._tracker.reset()
+            self._status = None
+            self._grbl_state = None
+            self._poll_sent_at = None
+            self._expected_reset = "connect"
+            self._banner_seen.clear()
+            self._link_broken = None
+            self._hold_sent = False
+            self._last_rx = time.monotonic()
+        self._dispatch()
+        # A board that resets on open (UNO, DTR) prints its banner soon; others never do, so
+        # after a short wait a soft reset makes any GRBL introduce itself (and stops any
+        # motion left over from before a link loss).
+        if not self._wait_for(self._banner_seen.is_set, BANNER_WAIT_S):
+            with self._lock:
+                self._expected_reset = "connect"
+                self._write_locked(p.Realtime.SOFT_RESET)
+            if not self._wait_for(self._banner_seen.is_set, RESET_BANNER_WAIT_S):
+                raise CommandFailed(f"no GRBL banner from {self._transport.resolved_port}")
+        options: list[p.Options] = []
+        version: list[p.Version] = []
+        settings: dict[int, float] = {}
+        self._handshake_command("$I", collect=lambda m: (
+            options.append(m) if isinstance(m, p.Options) else version.append(m) if isinstance(m, p.Version) else None
+        ))
+        self._handshake_command("$$", collect=lambda m: settings.__setitem__(m.number, m.value) if isinstance(m, p.Setting) else None)
+        with self._lock:
+            if options:
+                self._channel.rx_size = options[-1].rx_size
+                self._planner_blocks = options[-1].planner_blocks
+            if version:
+                self._version = version[-1].version
+            self._settings = settings
+            self._mismatch = _compare_settings(self.profile.grbl, settings)
+            self._send_poll_locked(time.monotonic())
+        # The first report tells the state (Idle, Alarm...) before anyone may command.
+        self._wait_for(lambda: self._status is not None, COMMAND_TIMEOUT_S)
+        with self._lock:
+            if self._status is None:
+                raise CommandFailed("the controller does not answer status requests")
+            self._last_rx = time.monotonic()
+            self._handshaking = False
+            self._connected = True
+            self._expected_reset = None
+            if self._grbl_state == "Alarm" and self._position_trusted:
+                self._position_trusted = False
+                self._untrusted_reason = "the controller started in alarm"
+            self._emit_locked(
+                Connected(
+                    port=self.port_url,
+                    version=self._version,
+                    rx_size=self._channel.rx_size,
+                    planner_blocks=self._planner_blocks,
+                )
+            )
+            if self._mismatch:
+                self._emit_locked(SettingsMismatch(items=self._mismatch))
+            self._update_state_locked("connected")
+        self._connected_event.set()
+        self._dispatch()
+
+    def _wait_for(self, predicate: Callable[[], bool], timeout: float) -> bool:
+        deadline = time.monotonic() + timeout
+        while not predicate():
+            if self._closing.is_set() or time.monotonic() > deadline:
+                return predicate()
+            self._read_and_handle()
+            self._dispatch()
+        return True
+
+    def _handshake_command(self, text: str, collect: Callable[[p.GrblMessage], object]) -> None:
+        future: Future[None] = Future()
+        with self._lock:
+            self._collector = collect
+            self._channel.sent(text, _CommandTag(text, future), sync=True)
+            self._write_locked(text.encode("ascii") + b"\n")
+        try:
+            if not self._wait_for(future.done, COMMAND_TIMEOUT_S):
+                raise CommandFailed(f"no answer to {text}")
+            future.result(0)
+        finally:
+            with self._lock:
+                self._collector = None
+
+    _collector: Callable[[p.GrblMessage], object] | None = None
+
+    def _serve(self) -> None:
+        while not self._closing.is_set():
+            self._read_and_handle()
+            with self._lock:
+                self._tick(time.monotonic())
+            self._dispatch()
+
+    def _tick(self, now: float) -> None:
+        if not self._connected:
+            return
+        # status polling: one request outstanding; a lost answer is retried after a while
+        if self._poll_sent_at is None:
+            if now >= self._next_poll:
+                self._send_poll_locked(now)
+        elif now - self._poll_sent_at > 1.0 and not self._critical_alarm:
+            self._send_poll_locked(now)
+        silent = now - self._last_rx > SILENCE_TIMEOUT_S and not self._critical_alarm
+        if silent != self._unresponsive:
+            self._unresponsive = silent
+            if silent:
+                self._emit_locked(MessageEvent(text="the controller is not answering", level="warning"))
+                self._drop_jog_locked()
+            self._update_state_locked("controller not answering" if silent else "controller answering again")
+        if self._stop_hold_seq is not None and now > self._stop_deadline:
+            self._stop_hold_seq = None
+            self._emit_locked(MessageEvent(text="hold did not complete: resetting", level="warning"))
+            self._soft_reset_locked("emergency")
+        self._pump_locked()
+
+    def _send_poll_locked(self, now: float) -> None:
+        self._write_locked(p.Realtime.STATUS)
+        self._poll_sent_at = now
+        self._poll_seq += 1
+        self._next_poll = now + self.poll_interval
+
+    def _pump_locked(self) -> None:
+        run = self._run
+        if run is not None and not run.finished and self._connected:
+            sent = run.stream.pump(self._channel)
+            if sent:
+                if run.started is None:
+                    run.started = time.monotonic()
+                self._write_locked(b"".join(s.text.encode("ascii") + b"\n" for s in sent))
+        self._pump_jog_locked()
+
+    def _on_link_lost(self, reason: str) -> None:
+        with self._lock:
+            was_moving = self._grbl_state in ("Run", "Jog", "Hold", "Home") or (
+                self._run is not None and not self._run.finished
+            )
+            had_link = self._connected or self._handshaking
+            self._transport.disconnect()
+            self._connected = False
+            self._handshaking = False
+            self._connected_event.clear()
+            self._fail_in_flight_locked("the link to the controller was lost")
+            self._halt_run_locked(Outcome.DISCONNECTED, f"link lost: {reason}")
+            self._drop_jog_locked()
+            self._jog_in_flight = None
+            self._jog_target = None
+            self._stop_hold_seq = None
+            self._expected_reset = None
+            self._unresponsive = False
+            if was_moving:
+                self._mark_untrusted_locked("the link was lost while the machine was moving")
+            self._grbl_state, self._grbl_sub = None, None
+            if had_link:
+                self._emit_locked(Disconnected(reason=reason))
+            self._set_state_locked(S.DISCONNECTED, reason)
+
+    def _fail_in_flight_locked(self, why: str) -> None:
+        for entry in self._channel.clear():
+            if isinstance(entry.tag, _CommandTag) and not entry.tag.future.done():
+                entry.tag.future.set_exception(CommandFailed(f"{entry.tag.text}: {why}"))
+        self._jog_in_flight = None
+        self._jog_cancel_pending = False
+
+    def _mark_untrusted_locked(self, reason: str) -> None:
+        if self._position_trusted:
+            self._position_trusted = False
+            self._untrusted_reason = reason
+            self._emit_locked(MessageEvent(text=f"position no longer trusted: {reason}", level="warning"))
+
+    # ---- one received line -----------------------------------------------------------------
+
+    def _handle_line(self, text: str, now: float) -> None:
+        message = p.parse_line(text)
+        if self._collector is not None and isinstance(message, (p.Options, p.Version, p.Setting)):
+            self._collector(message)
+        if isinstance(message, (p.Ok, p.Error)):
+            self._on_answer(message)
+        elif isinstance(message, p.Status):
+            self._on_status(message, now)
+        elif isinstance(message, p.Alarm):
+            self._on_alarm(message)
+        elif isinstance(message, p.Banner):
+            self._on_banner(message)
+        elif isinstance(message, p.Feedback):
+            if "Reset to continue" in message.text:
+                self._critical_alarm = True
+            self._emit_locked(MessageEvent(text=message.text, level="feedback"))
+        elif isinstance(message, p.Unknown) and message.raw.strip():
+            self._emit_locked(MessageEvent(text=f"unrecognised line from the controller: {message.raw!r}", level="warning"))
+        self._update_state_locked()
+
+    def _on_answer(self, message: p.Ok | p.Error) -> None:
+        entry = self._channel.answered()
+        ok = isinstance(message, p.Ok)
+        code = None if ok else message.code  # type: ignore[union-attr]
+        if entry is None:
+            return  # a stray answer (e.g. to a line lost in a reset): nothing waits for it
+        tag = entry.tag
+        if isinstance(tag, StreamTag):
+            self._on_stream_answer(tag, ok, code, entry.text)
+        elif isinstance(tag, _JogTag):
+            if self._jog_in_flight is tag:
+                self._jog_in_flight = None
+            if not ok:
+                meaning = p.error_meaning(code or 0)
+                self._last_error = ErrorEvent(line=None, code=code or 0, meaning=meaning, text=entry.text)
+                self._emit_locked(self._last_error)
+                self._jog_pending.clear()
+                self._jog = None
+            if self._jog_cancel_pending:
+                self._send_jog_cancel_locked()
+            else:
+                self._pump_jog_locked()
+                if self._jog_in_flight is None and not self._jog_pending and self._jog is None:
+                    # The jog is planned and moving; it is over at the first report asked
+                    # for after this `ok` that no longer says Jog.
+                    self._jog_idle_seq = self._poll_seq + 1
+        elif isinstance(tag, _CommandTag):
+            if ok:
+                tag.future.set_result(None)
+            else:
+                meaning = p.error_meaning(code or 0)
+                self._last_error = ErrorEvent(line=None, code=code or 0, meaning=meaning, text=entry.text)
+                self._emit_locked(self._last_error)
+                tag.future.set_exception(CommandFailed(f"{tag.text}: error:{code}: {meaning}", code))
+
+    def _on_stream_answer(self, tag: StreamTag, ok: bool, code: int | None, text: str) -> None:
+        run = self._run
+        stream = tag.stream
+        answer = stream.on_answer(tag, ok, code)
+        current = run is not None and run.stream is stream and not run.finished
+        if answer.error is not None and current:
+            err = answer.error
+            self._last_error = ErrorEvent(line=err.line, code=err.code, meaning=err.message, text=text)
+            self._emit_locked(self._last_error)
+            # Lines already in GRBL's buffer would still run: hold the machine.
+            if self._grbl_state == "Run" or not self._channel.empty:
+                self._send_hold_locked()
+                self._hold_reason = f"error on line {err.line}"
+            self._poll_now_locked()
+            self._finish_run_locked(Outcome.ERROR, stream.halt_reason)
+            return
+        if answer.index >= 0 and current:
+            acked, total, source, trace = stream.progress()
+            self._emit_locked(
+                Progress(label=stream.label, lines_acked=acked, lines_total=total, source_line=source, trace=jsonable(trace))
+            )
+        if answer.completed and current:
+            self._poll_now_locked()
+            self._finish_run_locked(Outcome.COMPLETED, "completed")
+        elif current:
+            self._pump_locked()
+
+    def _on_status(self, status: p.Status, now: float) -> None:
+        self._status = status
+        self._status_seq = self._poll_seq if self._poll_sent_at is not None else self._status_seq
+        self._poll_sent_at = None
+        self._grbl_state, self._grbl_sub = status.state, status.substate
+        if status.overrides is not None:
+            self._last_overrides = status.overrides
+        if status.state != "Alarm":
+            self._critical_alarm = False
+        tracked = self._tracker.update(status)
+        seq = self._status_seq
+        # A clean stop resets only once a report asked for after the hold shows it complete.
+        if self._stop_hold_seq is not None and seq >= self._stop_hold_seq:
+            if (status.state == "Hold" and status.substate == 0) or status.state == "Idle":
+                self._stop_hold_seq = None
+                self._soft_reset_locked("stop")
+            elif status.state not in ("Hold", "Run", "Jog"):
+                self._stop_hold_seq = None
+        if self._jog_idle_seq is not None and seq >= self._jog_idle_seq and status.state != "Jog":
+            self._jog_idle_seq = None
+            self._jog_target = None
+        if tracked is not None and self._connected:
+            self._emit_locked(
+                StatusEvent(
+                    state=self._derive_state(),
+                    grbl_state=status.state_text,
+                    work=(tracked.work[0], tracked.work[1]),
+                    machine_position=(tracked.machine[0], tracked.machine[1]),
+                    feed=status.feed,
+                    overrides=self._overrides(),
+                    planner_free=status.planner_free,
+                    rx_free=status.rx_free,
+                    pins=status.pins,
+                )
+            )
+        if self._connected and self._jog is not None:
+            self._pump_jog_locked()
+
+    def _on_alarm(self, alarm: p.Alarm) -> None:
+        event = AlarmEvent(code=alarm.code, meaning=alarm.meaning)
+        self._last_alarm = event
+        self._emit_locked(event)
+        self._grbl_state, self._grbl_sub = "Alarm", None
+        self._hold_sent = False
+        if alarm.code in CRITICAL_ALARMS:
+            self._critical_alarm = True
+        if alarm.code in POSITION_LOST_ALARMS:
+            self._mark_untrusted_locked(f"ALARM:{alarm.code}: {alarm.meaning}")
+        outcome = Outcome.EMERGENCY_STOPPED if self._expected_reset == "emergency" else Outcome.ALARM
+        self._halt_run_locked(outcome, f"ALARM:{alarm.code}: {alarm.meaning}", event)
+        self._drop_jog_locked()
+        self._stop_hold_seq = None
+
+    def _on_banner(self, banner: p.Banner) -> None:
+        expected, self._expected_reset = self._expected_reset, None
+        was_moving = self._grbl_state in ("Run", "Jog", "Home") or (self._grbl_state == "Hold" and self._grbl_sub != 0)
+        running = self._run is not None and not self._run.finished
+        self._fail_in_flight_locked("the controller reset")
+        self._tracker.reset()
+        self._poll_sent_at = None
+        self._stop_hold_seq = None
+        self._drop_jog_locked()
+        self._jog_target = None
+        self._hold_reason = ""
+        if self._grbl_state != "Alarm":
+            self._grbl_state, self._grbl_sub = "Idle", None  # until the next report says more
+        self._banner_seen.set()
+        if expected is None and self._connected:
+            # Nobody asked for this reset (power glitch, watchdog, another program): the
+            # stream stops for good, and a reset that interrupted motion loses the position.
+            self._emit_locked(MessageEvent(text="the controller reset unexpectedly", level="warning"))
+            if was_moving or running:
+                self._mark_untrusted_locked("the controller reset during motion")
+            self._halt_run_locked(Outcome.RESET, "the controller reset during the run")
+        elif expected == "stop":
+            self._halt_run_locked(Outcome.STOPPED, "stopped by the operator")
+        elif expected == "emergency":
+            self._halt_run_locked(Outcome.EMERGENCY_STOPPED, "emergency stop")
+        if self._connected:
+            self._send_poll_locked(time.monotonic())
+
+
+# ---- helpers ----------------------------------------------------------------------------------
+
+
+def _default_allowed_box(profile: DeviceProfile) -> Box:
+    """The most restrictive safe box: travel ∩ the anatomical caps of both sides."""
+    box = profile.travel
+    try:
+        from opencpm.motion.envelope import allowed_box
+        from opencpm.motion.geometry import Side
+
+        for side in (Side.RIGHT, Side.LEFT):
+            box = box.intersect(allowed_box(profile, side, None))
+    except Exception:  # the envelope module may refuse an odd profile: travel still applies
+        pass
+    return box
+
+
+def _compare_settings(expected: GrblSettings, actual: dict[int, float]) -> tuple[SettingDifference, ...]:
+    names = dict((number, name) for name, number in GrblSettings.NUMBERS)
+    differences = []
+    for number, value in expected.as_grbl().items():
+        got = actual.get(number)
+        if got is None or abs(got - value) > 5e-4 + 1e-6 * abs(value):
+            differences.append(SettingDifference(number, names[number], value, got))
+    return tuple(differences)
+
+
+def _positive_feed(feed: float, cap: float) -> float:
+    if not isinstance(feed, (int, float)) or not math.isfinite(feed) or feed <= 0:
+        raise InvalidState("the feed rate must be a positive number (mm/min)")
+    return min(float(feed), cap)
+
+
+def _trunc3(value: float) -> float:
+    """Toward zero at 3 decimals, so a rounded jog never ends beyond its clamped target."""
+    return math.trunc(value * 1000.0 + (1e-6 if value > 0 else -1e-6)) / 1000.0
+
+
+def _fmt(value: float) -> str:
+    text = f"{value:.3f}".rstrip("0").rstrip(".")
+    return "0" if text in ("-0", "") else text
+
+
+def _snap_into(box: Box, point: tuple[float, float]) -> tuple[float, float]:
+    return box.clamp(point[0], point[1])
+
+
+__all__ = [
+    "Controller",
+    "ControllerSnapshot",
+    "DeviceError",
+    "JogRequest",
+    "ProgramSnapshot",
+    "LineError",
+]
