@@ -271,15 +271,19 @@ def prove(
 
 
 def _annotate(d: Diagnostic, program: CompiledProgram, routine: Routine) -> RoutineDiagnostic:
+    """"line 7: arc reaches 31.2° dorsiflexion, ..." becomes
+    "line 7 (movement 2: circle, cycle 3): arc reaches 31.2° dorsiflexion, ..."."""
     entry = program.entry(d.line)
     if entry is None or entry.movement_index is None:
         return RoutineDiagnostic(d.message, d.code, line=d.line)
     spec = routine.movements[entry.movement_index]
-    where = f"movement {entry.movement_index + 1} ({describe(spec)})"
+    where = f"movement {entry.movement_index + 1}: {describe(spec)}"
     if entry.cycle is not None:
         where += f", cycle {entry.cycle}"
+    prefix = f"line {d.line}: "
+    text = d.message[len(prefix):] if d.message.startswith(prefix) else d.message
     return RoutineDiagnostic(
-        f"{where}: {d.message}",
+        f"line {d.line} ({where}): {text}",
         d.code,
         line=d.line,
         movement_index=entry.movement_index,
