@@ -33,31 +33,34 @@ from __future__ import annotations
 import os
 import secrets
 import sqlite3
-import warnings
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import warnings
+
 import pytest
 from sqlalchemy import create_engine, text
 from sqlalchemy.engine import make_url
 
-# Starlette warns that its TestClient will move to httpx2; the tests pin httpx.
-warnings.filterwarnings("ignore", message=".*httpx2.*")
+# Third-party deprecation notices emitted at import time that we cannot act on (the pins are
+# deliberate): Starlette's TestClient moving to httpx2, FastAPI's telemetry import.
+with warnings.catch_warnings():
+    warnings.simplefilter("ignore")
+    from fastapi import FastAPI
+    from fastapi.testclient import TestClient
 
-from fastapi import FastAPI  # noqa: E402
-from fastapi.testclient import TestClient  # noqa: E402
+from opencpm.core.config import Settings
+from opencpm.core.db import Database, run_migrations
+from opencpm.domain.audit.service import Actor
+from opencpm.domain.patients import service as patients_service
+from opencpm.domain.patients.schemas import PatientCreate
+from opencpm.domain.users import service as users_service
+from opencpm.domain.users.models import Role, User
+from opencpm.domain.users.schemas import UserCreate
+from opencpm.main import create_app
 
-from opencpm.core.config import Settings  # noqa: E402
-from opencpm.core.db import Database, run_migrations  # noqa: E402
-from opencpm.domain.audit.service import Actor  # noqa: E402
-from opencpm.domain.patients import service as patients_service  # noqa: E402
-from opencpm.domain.patients.schemas import PatientCreate  # noqa: E402
-from opencpm.domain.users import service as users_service  # noqa: E402
-from opencpm.domain.users.models import Role, User  # noqa: E402
-from opencpm.domain.users.schemas import UserCreate  # noqa: E402
-from opencpm.main import create_app  # noqa: E402
 
 POSTGRES_URL = os.environ.get("OPENCPM_TEST_DATABASE_URL", "").strip()
 BACKENDS = ["sqlite", *(["postgresql"] if POSTGRES_URL else [])]

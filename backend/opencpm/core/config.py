@@ -113,6 +113,21 @@ class Settings(BaseSettings):
     def _comma_separated(cls, value: object) -> object:
         return _split_list(value)
 
+    @field_validator("secret_key", mode="before")
+    @classmethod
+    def _empty_secret_is_unset(cls, value: object) -> object:
+        # `OPENCPM_SECRET_KEY=` (as in .env.example) means "not set", not "the empty key".
+        if value is None or (isinstance(value, str) and not value.strip()):
+            return DEVELOPMENT_SECRET_KEY
+        return value
+
+    @field_validator("admin_password", mode="before")
+    @classmethod
+    def _empty_password_is_unset(cls, value: object) -> object:
+        if isinstance(value, str) and not value:
+            return None
+        return value
+
     @field_validator("admin_username")
     @classmethod
     def _username_shape(cls, value: str) -> str:
