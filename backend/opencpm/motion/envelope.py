@@ -381,6 +381,8 @@ def _rapid_speed(move: Linear, profile: DeviceProfile) -> float:
     """GRBL's rapid rate along a move: the largest speed at which no axis exceeds its max
     rate (planner.c limit_value_by_axis_maximum)."""
     length = move.length
+    if length == 0:
+        return 0.0
     dx = abs(move.end[0] - move.start[0]) / length
     dy = abs(move.end[1] - move.start[1]) / length
     speed = math.inf

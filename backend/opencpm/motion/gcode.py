@@ -36,6 +36,9 @@ MM_PER_INCH = 25.4
 # GRBL's LINE_BUFFER_SIZE is 80 including the terminating zero.
 GRBL_LINE_CHARS = 79
 MAX_LINE_NUMBER = 9_999_999
+# Sanity bound on any number (mm, mm/min, s): far beyond any table, small enough that squares
+# of it stay exact enough in double precision. N words have their own, larger bound.
+MAX_ABS_VALUE = 1_000_000.0
 # GRBL's tolerance on the two radii of an I/J arc (gcode.c).
 ARC_RADIUS_TOLERANCE_MM = 0.005
 ARC_RADIUS_TOLERANCE_REL = 0.001
@@ -255,21 +258,34 @@ def _clean_and_split(
             Diagnostic(number, f"line {number}: program delimiter '%' is not sent", "percent")
         )
         return "", [], False
-    words = _split_words(code)
-    had_z = any(word.letter == "Z" for word in words)
-    kept = [word for word in words if word.letter != "Z"]
-    cleaned = "".join(word.source for word in kept)
+    try:
+        tokens = _split_tokens(code)
+    except _LineError:
+        if len(code) > GRBL_LINE_CHARS:
+            raise _too_long(len(code)) from None
+        raise
+    had_z = any(letter == "Z" for letter, _ in tokens)
+    kept_tokens = [(letter, text) for letter, text in tokens if letter != "Z"]
+    cleaned = "".join(letter + text for letter, text in kept_tokens)
+    # GRBL's first check is the buffer overflow, before it looks at any word.
     if len(cleaned) > GRBL_LINE_CHARS:
-        raise _LineError(
-            "line_too_long",
-            f"the line is {len(cleaned)} characters long without spaces and comments; "
-            f"GRBL's line buffer holds at most {GRBL_LINE_CHARS} (80 with the line end)",
-        )
+        raise _too_long(len(cleaned))
+    words = [_to_word(letter, text) for letter, text in tokens]
+    kept = [word for word in words if word.letter != "Z"]
     return cleaned, kept, had_z
 
 
-def _split_words(code: str) -> list[_Word]:
-    words: list[_Word] = []
+def _too_long(length: int) -> _LineError:
+    return _LineError(
+        "line_too_long",
+        f"the line is {length} characters long without spaces and comments; "
+        f"GRBL's line buffer holds at most {GRBL_LINE_CHARS} (80 with the line end)",
+    )
+
+
+def _split_tokens(code: str) -> list[tuple[str, str]]:
+    """(letter, number text) pairs; the number text is not validated yet."""
+    tokens: list[tuple[str, str]] = []
     index = 0
     while index < len(code):
         letter = code[index]
@@ -287,14 +303,24 @@ def _split_words(code: str) -> list[_Word]:
         end = index + 1
         while end < len(code) and code[end] in _NUMBER_CHARS:
             end += 1
-        text = code[index + 1 : end]
-        if not text:
-            raise _LineError("bad_number", f"{letter} must be followed by a number")
-        if not _NUMBER.match(text):
-            raise _LineError("bad_number", f"{letter}{text} is not a valid number")
-        words.append(_Word(letter, text, float(text)))
+        tokens.append((letter, code[index + 1 : end]))
         index = end
-    return words
+    return tokens
+
+
+def _to_word(letter: str, text: str) -> _Word:
+    if not text:
+        raise _LineError("bad_number", f"{letter} must be followed by a number")
+    if not _NUMBER.match(text):
+        raise _LineError("bad_number", f"{letter}{text} is not a valid number")
+    value = float(text)
+    if letter != "N" and abs(value) > MAX_ABS_VALUE:
+        raise _LineError(
+            "bad_number",
+            f"{letter}{text} is far too large: no word on this machine goes beyond "
+            f"{MAX_ABS_VALUE:g}",
+        )
+    return _Word(letter, text, value)
 
 
 # --- semantic stage --------------------------------------------------------------------------

@@ -219,6 +219,7 @@ def test_empty_program() -> None:
         ("G0 X1.2.3", 1, "bad_number", "line 1: X1.2.3 is not a valid number"),
         ("G0 X--1", 1, "bad_number", "line 1: X--1 is not a valid number"),
         ("G0 X Y1", 1, "bad_number", "line 1: X must be followed by a number"),
+        ("G0 X1" + "0" * 40, 1, "bad_number", "line 1: X1" + "0" * 40 + " is far too large"),
         ("G0 X1e3", 1, "unknown_word", "line 1: E3: E is not a word GRBL understands"),
         ("\n\nQ5", 3, "unknown_word", "line 3: Q5: Q is not a word GRBL understands"),
         ("G0 A10", 1, "unknown_word", "line 1: A10: A is a rotary axis"),
@@ -289,7 +290,7 @@ def test_line_too_long_counts_what_grbl_would_receive() -> None:
         "GRBL's line buffer holds at most 79 (80 with the line end)"
     )
     # exactly at GRBL's limit is fine, and spaces/comments do not count
-    at_limit = "G1X" + "1" * 72 + "F100"
+    at_limit = "G1X1." + "0" * 70 + "F100"
     assert len(at_limit) == 79
     padded = "G1 X10 F100 (" + "a comment " * 10 + ")"
     assert len(padded) > 80
@@ -324,6 +325,7 @@ _gcode_words = st.lists(
         st.one_of(
             st.integers(-3, 100).map(str),
             st.floats(-1e4, 1e4, allow_nan=False).map(lambda v: f"{v:.3f}"),
+            st.floats(-1e30, 1e30, allow_nan=False).map(lambda v: f"{v:.1f}"),
             st.sampled_from(["", ".", "-", "1.2.3", "00", ".5", "91.1", "2"]),
         ),
     ),
