@@ -15,7 +15,8 @@ program, then adjusts it to the patient. Presets are *not* pre-clamped to any ma
 the compiler's proof decides. On the published ankle machine the advanced figures do not pass as
 they stand: F1500/F2000 exceed its max rate of 1000 mm/min (GRBL would silently run slower than
 prescribed), 150 mm of dorsiflexion is 29.98 degrees, just above the 29.8 degree anatomical cap,
-and a 150 mm circle leaves the X travel. The rejection says so, line by line.
+and a 150 mm circle reaches 30 degrees of abduction (cap 25.9) and
+leaves the X travel (+130 mm). The rejection says so, line by line.
 
 For the shoulder machine the papers only say that its routines are the ankle's with other
 amplitudes, so its presets are the same figures on its Y axis movement (shoulder flexion).
