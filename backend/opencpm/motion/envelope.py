@@ -92,6 +92,11 @@ class LimitViolation:
     limit_deg: float
     source: LimitSource
 
+    @property
+    def excess_mm(self) -> float:
+        """How far beyond the limit the move goes (mm, > 0)."""
+        return abs(self.reached_mm) - abs(self.limit_mm)
+
 
 @dataclass(slots=True)
 class CheckResult:
@@ -309,7 +314,8 @@ def _describe(move: Move, v: LimitViolation) -> Diagnostic:
     message = (
         f"line {v.line}: {_kind(move)} reaches {reached}° {movement_label(v.movement)}, "
         f"{v.source.value} limit {limit}° "
-        f"({v.axis.value} {format_number(v.reached_mm)} mm, limit {format_number(v.limit_mm)} mm)"
+        f"({v.axis.value} {format_number(v.reached_mm)} mm, {format_number(v.excess_mm)} mm "
+        f"beyond the limit of {format_number(v.limit_mm)} mm)"
     )
     code = {
         LimitSource.PAIN_FREE: "pain_free_limit",

@@ -171,7 +171,7 @@ def parse_program(text: str) -> Toolpath:
     state = _ModalState()
     z_lines: list[int] = []
     after_end_warned = False
-    for number, raw in enumerate(text.splitlines(), start=1):
+    for number, raw in enumerate(_source_lines(text), start=1):
         try:
             cleaned, words, had_z = _clean_and_split(number, raw, toolpath.warnings)
             if had_z:
@@ -211,11 +211,19 @@ def parse_program(text: str) -> Toolpath:
 # --- lexical stage ---------------------------------------------------------------------------
 
 
+def _source_lines(text: str) -> list[str]:
+    """Split on the line ends GRBL knows (LF, CR, CRLF), so line numbers match editors."""
+    lines = text.replace("\r\n", "\n").replace("\r", "\n").split("\n")
+    if lines and lines[-1] == "":
+        lines.pop()
+    return lines
+
+
 def _strip(raw: str) -> tuple[str, bool]:
     """Remove comments and whitespace, upper-case, as GRBL's serial reader does.
 
     Returns the code part and whether a '(' comment was left open (GRBL ends it at the line
-    end). A '/' (block delete) is dropped like GRBL does: the line still runs."""
+    end). Only a-z are upper-cased, as in GRBL: any other character stays what it is."""
     out: list[str] = []
     in_comment = False
     for char in raw:
@@ -230,7 +238,7 @@ def _strip(raw: str) -> tuple[str, bool]:
         elif char == ";":
             break
         else:
-            out.append(char.upper())
+            out.append(char.upper() if "a" <= char <= "z" else char)
     return "".join(out), in_comment
 
 

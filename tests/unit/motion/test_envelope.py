@@ -157,11 +157,12 @@ def test_every_stroke_beyond_a_pain_free_limit_is_reported(ankle: DeviceProfile,
     assert [v.line for v in result.violations] == [3, 5, 7, 9, 11]
     assert {v.code for v in result.violations} == {"pain_free_limit"}
     assert result.violations[0].message == (
-        "line 3: move reaches 4.4° dorsiflexion, pain-free limit 4.0° (Y 20 mm, limit 18.181 mm)"
+        "line 3: move reaches 4.4° dorsiflexion, pain-free limit 4.0° (Y 20 mm, 1.819 mm beyond the limit of 18.181 mm)"
     )
     detail = result.limit_violations[0]
     assert (detail.axis, detail.movement, detail.source) == (Axis.Y, Movement.DORSIFLEXION, LimitSource.PAIN_FREE)
     assert detail.reached_mm == 20 and detail.limit_mm == pytest.approx(mm(4))
+    assert detail.excess_mm == pytest.approx(20 - mm(4))
 
 
 def test_letter_program_arc_crossing_a_limit_between_its_endpoints(ankle: DeviceProfile, data_dir: Path) -> None:
@@ -170,13 +171,13 @@ def test_letter_program_arc_crossing_a_limit_between_its_endpoints(ankle: Device
     limited = check(toolpath, ankle, Side.RIGHT, PatientLimits(pain_free_deg={Movement.DORSIFLEXION: 10}))
     # both endpoints of line 11's arc are at Y 0; its top reaches Y 50 = 10.886 degrees
     assert [v.message for v in limited.violations] == [
-        "line 11: arc reaches 10.9° dorsiflexion, pain-free limit 10.0° (Y 50 mm, limit 45.845 mm)"
+        "line 11: arc reaches 10.9° dorsiflexion, pain-free limit 10.0° (Y 50 mm, 4.155 mm beyond the limit of 45.845 mm)"
     ]
     # on the left foot, -X is abduction: the R-50 arc of line 12 reaches X -150 mm
     left = check(toolpath, ankle, Side.LEFT)
     assert [(v.line, v.code) for v in left.violations] == [(12, "anatomical_limit")]
     assert left.violations[0].message == (
-        "line 12: arc reaches 30.0° abduction, anatomical limit 25.9° (X -150 mm, limit -126.249 mm)"
+        "line 12: arc reaches 30.0° abduction, anatomical limit 25.9° (X -150 mm, 23.751 mm beyond the limit of -126.249 mm)"
     )
     assert left.extent_deg["abduction"] == pytest.approx(29.982, abs=5e-4)
     assert left.extent_deg["plantarflexion"] == pytest.approx(21.038, abs=5e-4)
@@ -185,7 +186,7 @@ def test_letter_program_arc_crossing_a_limit_between_its_endpoints(ankle: Device
 def test_machine_travel_violation(ankle: DeviceProfile) -> None:
     result = check_program("G1 Y-100 F100\nG1 Y-230\nG1 Y0", ankle, Side.RIGHT)
     assert [v.message for v in result.violations] == [
-        "line 2: move reaches 41.5° plantarflexion, machine travel limit 40.2° (Y -230 mm, limit -220 mm)"
+        "line 2: move reaches 41.5° plantarflexion, machine travel limit 40.2° (Y -230 mm, 10 mm beyond the limit of -220 mm)"
     ]
     assert result.violations[0].code == "travel_limit"
 
@@ -275,7 +276,7 @@ def test_result_as_dict_is_json_ready(ankle: DeviceProfile) -> None:
     assert data["violations"] == [
         {
             "line": 1,
-            "message": "line 1: move reaches 37.6° dorsiflexion, anatomical limit 29.8° (Y 200 mm, limit 148.903 mm)",
+            "message": "line 1: move reaches 37.6° dorsiflexion, anatomical limit 29.8° (Y 200 mm, 51.097 mm beyond the limit of 148.903 mm)",
             "code": "anatomical_limit",
         }
     ]

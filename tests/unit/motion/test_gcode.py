@@ -72,6 +72,12 @@ def test_comments_spaces_and_case_are_cleaned_like_grbl() -> None:
     assert toolpath.moves == [Linear(1, (0.0, 0.0), (10.0, 5.0), 100.0)]
 
 
+def test_only_ascii_letters_are_upper_cased_and_only_line_ends_split_lines() -> None:
+    toolpath = parse_program("g1 x1 f100 (straße)\fY2\n\u00df1\n")
+    assert toolpath.lines == ["G1X1F100Y2"]  # form feed is whitespace, not a line end
+    assert [(e.line, e.code) for e in toolpath.errors] == [(2, "unexpected_character")]
+
+
 def test_line_numbers_follow_the_source_with_crlf_endings() -> None:
     toolpath = parse_program("G21\r\n\r\n(c)\r\nN10 G1 X5 F100\r\nM2\r\n")
     assert toolpath.lines == ["G21", "N10G1X5F100", "M2"]
