@@ -27,6 +27,26 @@ real machine rather than `distance / F`:
 - **Dwells** (G4) first wait for the planner to drain (the machine stops), then wait the dwell,
   rounded up to GRBL's 50 ms dwell step. **M0** also drains the planner; its wait for the
   operator is not predictable, so it counts 0 s and is reported in `Simulation.pauses`.
+  M2/M30 drain the planner too (it matters only when commands follow them).
+
+API:
+
+    simulate(program: Toolpath | Iterable[Move], settings: GrblSettings, *, start=(0, 0),
+             sample_period_s=0.05, planner_blocks=15) -> Simulation
+    Simulation.duration_s                 predicted run time, s
+    Simulation.line_start_s[line]         when each source line starts, s (progress, ETA)
+    Simulation.trajectory                 [(t, x, y), ...] every sample_period_s, plus the end
+    Simulation.joint_trajectory(profile, side) -> [{"t", "x", "y", "x_deg", "y_deg",
+                                          "<movement>": deg, ...}, ...]  (kinematics.joint_angles)
+    Simulation.position_at(t)             exact (x, y) at any time
+    Simulation.blocks                     PlannedBlock per planner block: speeds, ramp times
+    Simulation.pauses / warnings / errors M0 pauses, feeds GRBL clamps, unplannable moves
+    Simulation.extent                     box of the executed (chorded, step-rounded) path
+    arc_points(arc, tol), arc_segment_count(arc, tol), junction_speed(u1, u2, settings),
+    grbl_dwell_seconds(p)                 the individual GRBL rules, for tests and tools
+
+Positions are rounded to whole steps as on the machine, so the trajectory can stand up to half
+a step (0.02 mm at 25 steps/mm) outside a programmed arc, never more.
 
 Units: the public API speaks mm, mm/min for feeds (as G-code does) and seconds; internally speeds
 are mm/s and accelerations mm/s^2 (GRBL uses mm/min and mm/min^2: the same physics).
@@ -39,6 +59,7 @@ small fraction of a second.
 from __future__ import annotations
 
 import math
+import re
 import struct
 from bisect import bisect_right
 from collections import deque
@@ -60,6 +81,9 @@ SOME_LARGE_VALUE = 1.0e38
 # junction_cos_theta thresholds for "straight on" and "full reversal" (planner.c).
 _COS_STRAIGHT = -0.999999
 _COS_REVERSAL = 0.999999
+
+# M2 or M30 in a cleaned (upper-case, spaceless) line; the planner drains at a program end.
+_PROGRAM_END = re.compile(r"M0*(?:2|30)(?![0-9.])")
 
 DEFAULT_SAMPLE_PERIOD_S = 0.05  # 20 Hz: smooth enough for a preview, small for a 30 min session
 
@@ -288,7 +312,14 @@ def simulate(
         streamed_lines = ()
 
     builder = _BlockBuilder(settings, start)
+    # M2/M30 drain the planner (the machine stops there) but are not moves: find their lines.
+    ends = [n for text, n in zip(program.lines, streamed_lines) if _PROGRAM_END.search(text)] \
+        if isinstance(program, Toolpath) else []
+    next_end = 0
     for move in moves:
+        while next_end < len(ends) and getattr(move, "line", 0) > ends[next_end]:
+            builder.drain()
+            next_end += 1
         builder.add(move)
     pieces = _plan(builder, planner_blocks)
 
@@ -437,6 +468,12 @@ class _BlockBuilder:
 
     def position(self) -> Point:
         return (self.step_x / self.spm_x, self.step_y / self.spm_y)
+
+    def drain(self) -> None:
+        """A program end (M2/M30) followed by more commands: the machine stops there."""
+        if self.runs[-1].blocks:
+            self.runs[-1].sync_at = self.position()
+            self.runs.append(_Run())
 
     def warnings(self) -> list[Diagnostic]:
         return [

@@ -414,3 +414,14 @@ def test_a_thirty_minute_session_simulates_well_under_a_second() -> None:
     elapsed = time.perf_counter() - began
     assert 25 * 60 < sim.duration_s < 35 * 60
     assert elapsed < 1.0
+
+
+def test_program_end_drains_the_planner_when_commands_follow() -> None:
+    # GRBL stops at M2/M30 even if more lines follow; without it the two moves blend.
+    v = 10.0
+    single = 2 * v / A + (10 - v * v / A) / v  # 10 mm at F600 from rest to rest
+    ended = simulate(parse_program("G21\nG1 X10 F600\nM30\nG1 X20\n"), PUBLISHED)
+    blended = simulate(parse_program("G21\nG1 X10 F600\nG1 X20\n"), PUBLISHED)
+    assert ended.duration_s == pytest.approx(2 * single)
+    assert blended.duration_s == pytest.approx(2 * v / A + (20 - v * v / A) / v)
+    assert ended.line_start_s[3] == ended.line_start_s[4] == pytest.approx(single)
