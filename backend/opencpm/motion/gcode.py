@@ -44,6 +44,12 @@ ARC_RADIUS_TOLERANCE_MM = 0.005
 ARC_RADIUS_TOLERANCE_REL = 0.001
 ARC_RADIUS_ERROR_MAX_MM = 0.5
 
+# The parser assumes GRBL's power-up modes, but GRBL keeps its modal state from one program to
+# the next (a program that ended in G20 or G91 leaves it set, and M2 does not reset units).
+# Send this line before streaming any program so that the firmware is in the state the program
+# was parsed and checked in; the machine must also be at the workpiece zero (X0 Y0).
+STATE_PREAMBLE = "G17G21G90G94"
+
 _NUMBER = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)\Z")
 _NUMBER_CHARS = frozenset("0123456789.+-")
 _VALUE_LETTERS = frozenset("FXYIJRPN")

@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from opencpm.motion.gcode import format_number, parse_program
+from opencpm.motion.gcode import STATE_PREAMBLE, format_number, parse_program
 from opencpm.motion.toolpath import Arc, Dwell, Linear, Pause, Toolpath
 
 
@@ -206,6 +206,12 @@ def test_a_line_with_an_error_changes_nothing() -> None:
     # motion stayed G0 (the G1 line was discarded), distance stayed absolute
     assert toolpath.moves == [Linear(2, (0.0, 0.0), (5.0, 0.0), None), Linear(4, (5.0, 0.0), (2.0, 0.0), None)]
     assert toolpath.line_numbers == [2, 4]
+
+
+def test_the_state_preamble_restores_the_modes_the_parser_assumes() -> None:
+    toolpath = parse_program(f"G20 G91\n{STATE_PREAMBLE}\nG1 X10 F100\n")
+    assert toolpath.ok and toolpath.lines[1] == STATE_PREAMBLE
+    assert toolpath.moves == [Linear(3, (0.0, 0.0), (10.0, 0.0), 100.0)]  # mm, absolute
 
 
 def test_empty_program() -> None:
