@@ -154,14 +154,14 @@ class Simulation:
     """
 
     duration_s: float
-    line_start_s: dict[int, float]
-    trajectory: list[TrajectoryPoint]
-    sample_period_s: float
+    line_start_s: dict[int, float] = field(repr=False)
+    trajectory: list[TrajectoryPoint] = field(repr=False)
+    sample_period_s: float = DEFAULT_SAMPLE_PERIOD_S
     pauses: list[PausePoint] = field(default_factory=list)
     warnings: list[Diagnostic] = field(default_factory=list)
     errors: list[Diagnostic] = field(default_factory=list)
-    # Executed pieces (blocks and dwells) as parallel arrays, for position_at() and blocks.
-    _pieces: _Pieces | None = None
+    # Everything executed (blocks and dwells), for position_at(), blocks and extent.
+    _pieces: _Pieces | None = field(default=None, repr=False)
 
     @property
     def ok(self) -> bool:
@@ -234,7 +234,9 @@ def arc_points(arc: Arc, arc_tolerance: float) -> list[Point]:
     radius = math.hypot(off_x, off_y)
     chord_limit = arc_tolerance * (2 * radius - arc_tolerance)
     # A radius below half the tolerance gives sqrt(<0) = NaN on the firmware: no segmentation.
-    segments = math.floor(abs(0.5 * travel * radius) / math.sqrt(chord_limit)) if chord_limit > 0 else 0
+    segments = 0
+    if chord_limit > 0:
+        segments = math.floor(abs(0.5 * travel * radius) / math.sqrt(chord_limit))
     points: list[Point] = []
     if segments > 0:
         theta = travel / segments
@@ -298,7 +300,9 @@ def simulate(
     """
     if not (isinstance(sample_period_s, (int, float)) and math.isfinite(sample_period_s)
             and sample_period_s > 0):
-        raise ValueError(f"sample_period_s must be a positive number of seconds, got {sample_period_s!r}")
+        raise ValueError(
+            f"sample_period_s must be a positive number of seconds, got {sample_period_s!r}"
+        )
     if not isinstance(planner_blocks, int) or planner_blocks < 1:
         raise ValueError(f"planner_blocks must be a whole number >= 1, got {planner_blocks!r}")
     if not all(math.isfinite(v) for v in start):
@@ -313,8 +317,9 @@ def simulate(
 
     builder = _BlockBuilder(settings, start)
     # M2/M30 drain the planner (the machine stops there) but are not moves: find their lines.
-    ends = [n for text, n in zip(program.lines, streamed_lines) if _PROGRAM_END.search(text)] \
-        if isinstance(program, Toolpath) else []
+    ends: list[int] = []
+    if isinstance(program, Toolpath):
+        ends = [n for text, n in zip(program.lines, streamed_lines) if _PROGRAM_END.search(text)]
     next_end = 0
     for move in moves:
         while next_end < len(ends) and getattr(move, "line", 0) > ends[next_end]:
@@ -711,7 +716,8 @@ def _distance(tau: float, piece: _Piece) -> float:
     length = piece[6]
     if length == 0.0 or tau <= 0.0:
         return 0.0
-    a, v0, vp, ta, tc, da, dc = piece[7], piece[10], piece[12], piece[13], piece[14], piece[16], piece[17]
+    a, v0, vp = piece[7], piece[10], piece[12]
+    ta, tc, da, dc = piece[13], piece[14], piece[16], piece[17]
     if tau < ta:
         return (v0 + 0.5 * a * tau) * tau
     if tau < ta + tc:
