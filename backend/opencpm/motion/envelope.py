@@ -198,6 +198,12 @@ def check(
     directions = direction_limits(profile, side, limits)
     box = allowed_box(profile, side, limits)
     violations = list(toolpath.errors)
+    if max_feed is not None and not (math.isfinite(max_feed) and max_feed > 0):
+        # A NaN cap would compare False against every feed and silently allow anything.
+        violations.append(
+            Diagnostic(0, f"the max feed must be a positive number of mm/min, got {max_feed}", "invalid")
+        )
+        max_feed = None
     warnings = list(toolpath.warnings) + _limit_warnings(profile, side, limits)
     details: list[LimitViolation] = []
 

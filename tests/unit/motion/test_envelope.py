@@ -231,6 +231,14 @@ def test_feed_above_the_patient_or_caller_cap_is_a_violation(ankle: DeviceProfil
     assert capped.violations[0].message == "line 1: feed F800 is above the max feed of 300 mm/min"
 
 
+@pytest.mark.parametrize("bad", [0.0, -100.0, math.nan, math.inf])
+def test_an_unusable_max_feed_is_refused_not_ignored(ankle: DeviceProfile, bad: float) -> None:
+    result = check_program("G1 Y20 F100", ankle, Side.RIGHT, max_feed=bad)
+    assert not result.ok
+    assert result.violations[0].line == 0
+    assert result.violations[0].message.startswith("the max feed must be a positive number")
+
+
 def test_rapids_run_at_the_machine_rate(ankle: DeviceProfile) -> None:
     program = "G0 X0 Y0\nG0 Y20\nG0 X20 Y40\nG1 X0 Y0 F200"
     assert check_program(program, ankle, Side.RIGHT).ok  # the machine's own rate is allowed
