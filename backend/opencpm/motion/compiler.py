@@ -482,7 +482,7 @@ class _Writer:
         if target[1] != self.position[1]:
             words.append(f"Y{_mm(target[1])}")
         if feed is not None:
-            words.append(f"F{gcode.format_number(feed)}")
+            words.append(f"F{_feed_text(feed)}")
         self.emit(" ".join(words), entry)
         self.position = target
 
@@ -524,7 +524,7 @@ class _Writer:
         code = "G2" if step.clockwise else "G3"
         self.emit(
             f"{code} X{_mm(end[0])} Y{_mm(end[1])} I{_mm(i_um)} J{_mm(j_um)} "
-            f"F{gcode.format_number(step.feed)}",
+            f"F{_feed_text(step.feed)}",
             entry,
         )
         self.position = end
@@ -532,6 +532,11 @@ class _Writer:
 
 def _mm(micrometres: int) -> str:
     return gcode.format_number(micrometres / 1000.0)
+
+
+def _feed_text(feed: float) -> str:
+    """A feed rounded *down* to 0.001 mm/min, so that writing it never lifts it above a cap."""
+    return gcode.format_number(max(0.001, math.trunc(round(feed * 1000.0, 6)) / 1000.0))
 
 
 def _feed(feed: float, cap: float) -> float:

@@ -74,10 +74,11 @@ class _Spec(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
 
+# GRBL runs nothing slower than 1 mm/min (MINIMUM_FEED_RATE): a lower feed would not be honoured.
 Feed = Annotated[
     float,
     Field(
-        gt=0,
+        ge=1,
         le=MAX_FEED_MM_MIN,
         allow_inf_nan=False,
         description="Feed rate in mm/min (G-code F). GRBL clamps it to the machine's max rate.",
