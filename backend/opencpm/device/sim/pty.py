@@ -1,0 +1,353 @@
+"""The simulator behind a real pseudo-terminal, with a wall clock and fault injection.
+
+A client opens `handle.port` with pyserial exactly like a USB port (`serial.Serial(port,
+115200)`). `port` is a symlink in a private directory that points at the current pty slave,
+so that after `faults.drop_connection()` (the port vanishes: the pty is closed, the link
+removed) and `faults.reconnect()` (a new pty appears under the same name) a client reconnects
+to the same path, as to a re-plugged USB adapter.
+
+One service thread plays the microcontroller: it waits on the pty master with a 2 ms timeout,
+feeds received bytes to the `GrblSimulator` (the RX interrupt) and advances its clock by the
+elapsed wall time times `time_factor` (the stepper interrupt and main loop). One thread is
+enough, and keeps the state machine single-threaded like the firmware; a lock serialises the
+public API (fault injection, position reads) with it.
+
+Note on the banner: a pty has no DTR line, so opening the port does not reset the simulator
+(like GRBL boards whose USB adapter does not auto-reset). pyserial discards input pending at
+open, so the power-up banner is usually not seen: send 0x18 after opening (as GRBL.md advises
+when no banner arrives) to get `\\r\\nGrbl 1.1h ['$' for help]\\r\\n`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import errno
+import os
+import select
+import shutil
+import tempfile
+import threading
+import time
+import tty
+from collections.abc import Callable, Mapping
+from types import TracebackType
+from urllib.parse import parse_qsl, urlsplit
+
+from .machine import GrblSimulator, SimStats
+from .settings import PRESETS, SettingsError
+
+TICK_SECONDS = 0.002
+
+
+class SimulatorUrlError(ValueError):
+    """A `sim://` URL that cannot be resolved (unknown machine, bad query)."""
+
+
+class SimulatorHandle:
+    """A running simulator on a pty. Use as a context manager or call `stop()`."""
+
+    def __init__(
+        self,
+        simulator: GrblSimulator,
+        *,
+        time_factor: float = 1.0,
+        link_path: str | None = None,
+    ) -> None:
+        if not (time_factor > 0):
+            raise ValueError("time_factor must be positive")
+        self.simulator = simulator
+        self.time_factor = float(time_factor)
+        self._lock = threading.RLock()
+        self._private_dir: str | None = None
+        if link_path is None:
+            self._private_dir = tempfile.mkdtemp(prefix="opencpm-sim-")
+            link_path = os.path.join(self._private_dir, "ttyGRBL")
+        self.port = os.path.abspath(link_path)
+        self._master: int | None = None
+        self._slave: int | None = None
+        self.slave_path: str | None = None
+        self._power_lost = False
+        self.dropped_output_bytes = 0
+        self._stop = threading.Event()
+        self._wake_r, self._wake_w = os.pipe()
+        simulator.output = self._transmit
+        self._open_pty()
+        with self._lock:
+            simulator.boot()
+        self.faults = Faults(self)
+        self._thread = threading.Thread(target=self._serve, name="grbl-simulator", daemon=True)
+        self._thread.start()
+
+    # -- views -------------------------------------------------------------------------------------
+    @property
+    def stats(self) -> SimStats:
+        return self.simulator.stats
+
+    @property
+    def position(self) -> tuple[float, float]:
+        """Machine position (x, y) in mm."""
+        with self._lock:
+            x, y, _ = self.simulator.machine_position
+        return (x, y)
+
+    @property
+    def work_position(self) -> tuple[float, float]:
+        with self._lock:
+            x, y, _ = self.simulator.work_position
+        return (x, y)
+
+    @property
+    def state(self) -> str:
+        """The state as a status report would show it (e.g. `Idle`, `Hold:0`)."""
+        with self._lock:
+            return self.simulator.state_text
+
+    @property
+    def connected(self) -> bool:
+        return self._master is not None
+
+    def call(self, function: Callable[[GrblSimulator], object]) -> object:
+        """Run `function(simulator)` under the simulator's lock."""
+        with self._lock:
+            return function(self.simulator)
+
+    def wait_for(self, predicate: Callable[[GrblSimulator], bool], timeout: float = 5.0) -> bool:
+        """Poll `predicate(simulator)` (under the lock) until true or `timeout` s of wall time."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            with self._lock:
+                if predicate(self.simulator):
+                    return True
+            time.sleep(0.002)
+        return False
+
+    # -- the pty -----------------------------------------------------------------------------------
+    def _open_pty(self) -> None:
+        master, slave = os.openpty()
+        tty.setraw(slave)  # no echo, no CR/LF translation: a clean 8-bit line like a UART
+        os.set_blocking(master, False)
+        self._master, self._slave = master, slave
+        self.slave_path = os.ttyname(slave)
+        temporary = f"{self.port}.{os.getpid()}.tmp"
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(temporary)
+        os.symlink(self.slave_path, temporary)
+        os.replace(temporary, self.port)
+
+    def _close_pty(self) -> None:
+        with contextlib.suppress(FileNotFoundError):
+            if os.path.islink(self.port):
+                os.unlink(self.port)
+        for fd in (self._master, self._slave):
+            if fd is not None:
+                with contextlib.suppress(OSError):
+                    os.close(fd)
+        self._master = self._slave = None
+        self.slave_path = None
+
+    def _transmit(self, data: bytes) -> None:
+        """The simulator's UART transmit: never blocks; bytes nobody reads are dropped."""
+        master = self._master
+        if master is None:
+            self.dropped_output_bytes += len(data)
+            return
+        try:
+            written = os.write(master, data)
+        except (BlockingIOError, OSError):
+            written = 0
+        self.dropped_output_bytes += len(data) - written
+
+    def _serve(self) -> None:
+        last = time.monotonic()
+        while not self._stop.is_set():
+            master = self._master
+            watched = [self._wake_r] + ([master] if master is not None else [])
+            try:
+                ready, _, _ = select.select(watched, [], [], TICK_SECONDS)
+            except (OSError, ValueError):
+                ready = []  # the pty was closed under us by drop_connection()
+            now = time.monotonic()
+            with self._lock:
+                if not self._power_lost:
+                    self.simulator.advance((now - last) * self.time_factor)
+                last = now
+                if master is not None and master in ready and master == self._master:
+                    try:
+                        data = os.read(master, 4096)
+                    except BlockingIOError:
+                        data = b""
+                    except OSError as error:
+                        if error.errno not in (errno.EIO, errno.EBADF):
+                            raise
+                        data = b""
+                    if data:
+                        self.simulator.feed(data)
+            if self._wake_r in ready:
+                with contextlib.suppress(OSError):
+                    os.read(self._wake_r, 64)
+
+    # -- lifecycle ---------------------------------------------------------------------------------
+    def stop(self) -> None:
+        """Stop the service thread and release every file descriptor and the link."""
+        if self._stop.is_set():
+            return
+        self._stop.set()
+        with contextlib.suppress(OSError):
+            os.write(self._wake_w, b"x")
+        self._thread.join(timeout=5)
+        with self._lock:
+            self._close_pty()
+        for fd in (self._wake_r, self._wake_w):
+            with contextlib.suppress(OSError):
+                os.close(fd)
+        if self._private_dir is not None:
+            shutil.rmtree(self._private_dir, ignore_errors=True)
+
+    def __enter__(self) -> SimulatorHandle:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        traceback: TracebackType | None,
+    ) -> None:
+        self.stop()
+
+
+class Faults:
+    """Fault injection on a running simulator (thread-safe)."""
+
+    def __init__(self, handle: SimulatorHandle) -> None:
+        self._handle = handle
+
+    def drop_connection(self, *, power_loss: bool = True) -> None:
+        """The cable is pulled: the pty closes (the client's reads and writes fail) and the
+        port path disappears. With `power_loss` (a USB-powered Arduino) the controller stops
+        dead and reboots on `reconnect()`; otherwise it keeps running unheard."""
+        handle = self._handle
+        with handle._lock:
+            handle._close_pty()
+            handle._power_lost = power_loss
+
+    def reconnect(self) -> None:
+        """The cable is plugged back: a new pty appears under the same `port` path."""
+        handle = self._handle
+        with handle._lock:
+            if handle._master is None:
+                handle._open_pty()
+            if handle._power_lost:
+                handle._power_lost = False
+                handle.simulator.spontaneous_reset(power_cycle=True)
+        with contextlib.suppress(OSError):
+            os.write(handle._wake_w, b"x")
+
+    def raise_alarm(self, code: int = 1) -> None:
+        """The firmware raises ALARM:code now (1 = hard limit, critical; 3..10 reset at once)."""
+        with self._handle._lock:
+            self._handle.simulator.raise_alarm(code)
+
+    def reset(self, *, power_cycle: bool = True) -> None:
+        """A spontaneous reset: a reboot (power_cycle) or as if 0x18 had arrived."""
+        with self._handle._lock:
+            self._handle.simulator.spontaneous_reset(power_cycle=power_cycle)
+
+    def corrupt_output(self, after: int = 0, mask: int = 0x04) -> None:
+        """Flip bits (`mask`) of the output byte `after` bytes from now."""
+        with self._handle._lock:
+            self._handle.simulator.corrupt_output(after, mask)
+
+    def corrupt_input(self, after: int = 0, mask: int = 0x04) -> None:
+        """Flip bits (`mask`) of the input byte `after` bytes from now."""
+        with self._handle._lock:
+            self._handle.simulator.corrupt_input(after, mask)
+
+    def stop_answering(self) -> None:
+        """The firmware's main loop hangs: nothing is sent and no line is processed."""
+        with self._handle._lock:
+            self._handle.simulator.stop_answering()
+
+    def resume_answering(self) -> None:
+        with self._handle._lock:
+            self._handle.simulator.resume_answering()
+
+
+def start_pty_simulator(
+    settings: Mapping[int, float] | None = None,
+    *,
+    time_factor: float = 1.0,
+    preset: str = "ankle",
+    link_path: str | None = None,
+    homing_succeeds: bool = True,
+) -> SimulatorHandle:
+    """Start a GRBL 1.1h simulator on a fresh pty. `settings` override the preset's `$` values
+    (validated by GRBL's rules: SettingsError if one is rejected)."""
+    simulator = GrblSimulator(settings, preset=preset, homing_succeeds=homing_succeeds)
+    return SimulatorHandle(simulator, time_factor=time_factor, link_path=link_path)
+
+
+def open_sim_url(url: str) -> SimulatorHandle:
+    """Resolve `sim://ankle`, `sim://shoulder` or `sim://stock`, with an optional query:
+    `time_factor=10`, `homing=fail`, and `$` settings by number (`sim://ankle?110=500`)."""
+    parts = urlsplit(url)
+    if parts.scheme != "sim":
+        raise SimulatorUrlError(f"not a simulator URL: {url!r} (expected sim://ankle or sim://shoulder)")
+    machine = (parts.netloc or parts.path.lstrip("/")).lower()
+    if machine not in PRESETS:
+        raise SimulatorUrlError(f"unknown simulated machine {machine!r}; choose one of {sorted(PRESETS)}")
+    time_factor = 1.0
+    homing_succeeds = True
+    settings: dict[int, float] = {}
+    for key, value in parse_qsl(parts.query, keep_blank_values=True):
+        try:
+            if key == "time_factor":
+                time_factor = float(value)
+                if not (0 < time_factor < 1e6):
+                    raise ValueError
+            elif key == "homing":
+                if value not in ("ok", "fail"):
+                    raise ValueError
+                homing_succeeds = value == "ok"
+            elif key.lstrip("$").isdigit():
+                settings[int(key.lstrip("$"))] = float(value)
+            else:
+                raise SimulatorUrlError(f"unknown simulator option {key!r} in {url!r}")
+        except ValueError as error:
+            if isinstance(error, SimulatorUrlError):
+                raise
+            raise SimulatorUrlError(f"bad value {value!r} for {key!r} in {url!r}") from None
+    try:
+        return start_pty_simulator(
+            settings, time_factor=time_factor, preset=machine, homing_succeeds=homing_succeeds
+        )
+    except SettingsError as error:
+        raise SimulatorUrlError(f"{url!r}: {error}") from None
+
+
+def serve_link(
+    link_path: str,
+    *,
+    preset: str = "ankle",
+    settings: Mapping[int, float] | None = None,
+    time_factor: float = 1.0,
+    stop: threading.Event | None = None,
+    announce: Callable[[str], None] | None = print,
+) -> None:
+    """Run a simulator until interrupted (Ctrl-C) or `stop` is set, reachable through the
+    symlink `link_path` (e.g. ./ttyGRBL) so that an external G-code sender can open it."""
+    if os.path.lexists(link_path) and not os.path.islink(link_path):
+        raise FileExistsError(f"{link_path} exists and is not a symlink; refusing to replace it")
+    handle = start_pty_simulator(settings, time_factor=time_factor, preset=preset, link_path=link_path)
+    try:
+        if announce is not None:
+            announce(
+                f"GRBL 1.1h simulator ({preset}) on {handle.port} -> {handle.slave_path}; "
+                "115200 baud; Ctrl-C to stop"
+            )
+        waiter = stop or threading.Event()
+        while not waiter.wait(0.2):
+            pass
+    except KeyboardInterrupt:
+        pass
+    finally:
+        handle.stop()
