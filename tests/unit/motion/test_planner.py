@@ -425,3 +425,15 @@ def test_program_end_drains_the_planner_when_commands_follow() -> None:
     assert ended.duration_s == pytest.approx(2 * single)
     assert blended.duration_s == pytest.approx(2 * v / A + (20 - v * v / A) / v)
     assert ended.line_start_s[3] == ended.line_start_s[4] == pytest.approx(single)
+
+
+def test_start_position_and_the_executed_extent_of_an_arc() -> None:
+    # From (10, 0), a half circle of radius 10 about the zero through +Y. GRBL's chords lie
+    # inside the circle, their vertices on it, rounded to whole steps (0.04 mm).
+    arc = Arc(1, (10, 0), (-10, 0), (0, 0), clockwise=False, feed=600.0)
+    sim = simulate([arc], PUBLISHED, start=(10.0, 0.0))
+    assert sim.trajectory[0] == (0.0, 10.0, 0.0)
+    box = sim.extent
+    assert box is not None
+    assert (box.x_min, box.x_max, box.y_min) == (-10.0, 10.0, 0.0)
+    assert 10.0 - 0.002 - 0.02 <= box.y_max <= 10.0 + 0.02
