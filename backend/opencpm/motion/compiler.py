@@ -202,7 +202,11 @@ def compile_routine(
             errors.extend(_movement_diagnostic(index, spec, d) for d in error.diagnostics)
             continue
         warnings.extend(_movement_diagnostic(index, spec, d) for d in ctx.warnings)
-        writer.movement(index, spec, steps)
+        try:
+            writer.movement(index, spec, steps)
+        except MovementError as error:
+            errors.extend(_movement_diagnostic(index, spec, d) for d in error.diagnostics)
+            continue
         if routine.rest_s > 0 and index < len(routine.movements) - 1:
             writer.emit(
                 f"G4 P{gcode.format_number(routine.rest_s)}",
@@ -413,8 +417,13 @@ class _Writer:
         self._step_um = (1000.0 / profile.grbl.steps_per_mm_x, 1000.0 / profile.grbl.steps_per_mm_y)
 
     def emit(self, line: str, entry: TraceEntry) -> None:
-        if len(line) > MAX_LINE_CHARS:  # pragma: no cover - guarded by construction
-            raise AssertionError(f"compiled line over {MAX_LINE_CHARS} characters: {line!r}")
+        if len(line) > MAX_LINE_CHARS:
+            # Only absurd sizes get here (e.g. 89.9999 degrees on a long lever arm).
+            raise MovementError.single(
+                f"a position is too large to write for GRBL (a line of {len(line)} characters, "
+                f"the limit is {MAX_LINE_CHARS}): check the movement's sizes",
+                code="line_too_long",
+            )
         self.lines.append(line)
         self.trace.append(
             TraceEntry(len(self.lines), entry.movement_index, entry.movement_type,

@@ -253,7 +253,7 @@ class CircleSpec(_Spec):
 
     type: Literal["circle"] = "circle"
     label: Label = None
-    radius: Size
+    radius: Size = Field(description="Reach in every direction from neutral.")
     direction: Rotation = Rotation.COUNTERCLOCKWISE
     feed: Feed
     cycles: Cycles = 1
@@ -342,7 +342,7 @@ class ArcSpec(_Spec):
 
     type: Literal["arc"] = "arc"
     label: Label = None
-    radius: Size
+    radius: Size = Field(description="Distance of the arc from neutral.")
     from_direction_deg: float = Field(
         0.0, ge=-360, le=360, allow_inf_nan=False, description="Where the arc starts."
     )
@@ -394,8 +394,10 @@ class SpiralSpec(_Spec):
     type: Literal["spiral"] = "spiral"
     label: Label = None
     start_radius: Size | None = Field(None, description="Inner radius; null = from neutral.")
-    end_radius: Size
-    turns: float = Field(3.0, ge=0.25, le=20, allow_inf_nan=False)
+    end_radius: Size = Field(description="Outer radius: the spiral's reach from neutral.")
+    turns: float = Field(
+        3.0, ge=0.25, le=20, allow_inf_nan=False, description="Turns from inner to outer radius."
+    )
     direction: Rotation = Rotation.COUNTERCLOCKWISE
     feed: Feed
     cycles: Cycles = 1
@@ -472,9 +474,14 @@ class Routine(_Spec):
     with a rest between two movements. Compiled to one G-code program by `compile_routine`."""
 
     schema_version: Literal[1] = Field(1, description="Version of this JSON schema.")
-    name: str = Field(min_length=1, max_length=120)
-    description: str = Field("", max_length=2_000)
-    movements: list[MovementSpec] = Field(min_length=1, max_length=MAX_MOVEMENTS)
+    name: str = Field(min_length=1, max_length=120, description="Shown to the therapist.")
+    description: str = Field("", max_length=2_000, description="Free notes about the routine.")
+    movements: list[MovementSpec] = Field(
+        min_length=1,
+        max_length=MAX_MOVEMENTS,
+        description="Run in this order, each from neutral back to neutral. The `type` field "
+        "selects the kind of movement.",
+    )
     rest_s: float = Field(
         0.0,
         ge=0,

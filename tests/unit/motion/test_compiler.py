@@ -449,3 +449,13 @@ def test_dwell_and_linear_moves_parse_back_to_the_same_toolpath() -> None:
     program = proven(r)
     kinds = {type(m) for m in program.toolpath.moves}
     assert kinds == {Linear, Dwell}
+
+
+def test_absurd_sizes_are_a_clear_error_not_a_crash() -> None:
+    huge = ANKLE.model_copy(update={"lever_arm_mm": 1e30})
+    r = routine({"type": "circle", "radius": {"deg": 89.9999}, "feed": 500},
+                {"type": "letters", "text": "X", "feed": 500})  # fmt: skip
+    with pytest.raises(CompileError) as info:
+        compile_routine(r, huge, Side.RIGHT)
+    (diagnostic,) = info.value.diagnostics
+    assert diagnostic.code == "line_too_long" and diagnostic.movement_index == 0
