@@ -107,6 +107,15 @@ class Settings(BaseSettings):
         default_factory=lambda: ["sim://ankle"],
         description="Machines to register at first start: serial paths or sim://ankle|shoulder.",
     )
+    machines_auto_connect: bool = Field(
+        default=True, description="Connect every enabled machine when the server starts."
+    )
+    machine_poll_hz: float = Field(default=10.0, ge=1.0, le=20.0,
+                                   description="GRBL status polling rate (5-10 Hz advised).")
+    machine_lease_timeout_s: float = Field(
+        default=0.75, ge=0.3, le=10.0,
+        description="A controlling client silent this long loses control; a moving machine is held.",
+    )
 
     @field_validator("devices", "allowed_origins", mode="before")
     @classmethod
