@@ -199,7 +199,10 @@ def authenticate_websocket(websocket: WebSocket, *roles: Role) -> Principal:
 
 def principal_still_valid(connection: HTTPConnection, principal: Principal) -> bool:
     """Re-check a principal's session (not revoked, not expired, account active). Call it
-    periodically or before honouring a command on a long-lived socket."""
+    periodically or before honouring a command on a long-lived socket. It does blocking
+    database I/O: from async code use `await run_in_threadpool(principal_still_valid, ...)`
+    (the same holds for `authenticate_websocket`; `websocket_auth` dependencies are sync
+    functions and FastAPI already runs them in the threadpool)."""
     settings = get_settings(connection)
     with get_database(connection).unit_of_work() as db:
         session = resolve_session(db, settings, principal.token)
