@@ -1,9 +1,265 @@
-"""`opencpm` subcommands of this area (see cli/__init__.py)."""
+"""`opencpm` device subcommands: run a program on a machine, serve the GRBL simulator.
+
+    opencpm program run FILE.nc --port URL [--baud 115200] [--json] [--send-and-wait]
+                                [--machine ankle|shoulder] [--side right|left]
+                                [--accept-settings] [--timeout S]
+    opencpm simulate --link ./ttyGRBL [--preset ankle|stock] [--time-factor F]
+
+`program run` parses the program and proves it inside the machine's travel and anatomical caps
+BEFORE opening the port (a bad program never sends a byte); connects the controller to any
+port (a USB device, a pseudo-terminal such as `opencpm simulate`'s link, `socket://host:port`,
+`sim://ankle`); refuses to run when the firmware's `$$` differ from the machine profile unless
+`--accept-settings`; streams with character counting (or `--send-and-wait`) while a progress
+bar runs on stderr; and prints the wall time from the first byte to the machine reporting the
+motion done, lines acknowledged, errors and alarm. `--json` prints one JSON object instead:
+`wall_s`, `lines_sent`, `lines_ok`, `lines_acked`, `lines_total`, `outcome`, `errors` (list of
+`{"line", "code", "message"}`), `alarm` (null or `{"code", "message"}`), `final_position`
+(`{"x", "y"}` in mm, work coordinates), and `violations` when the program was refused.
+
+Exit codes: 0 completed, 1 refused or failed (violations, error, alarm, mismatch), 2 unusable
+input (missing file), 3 cannot connect. Ctrl-C during a run stops the machine cleanly (hold,
+then reset) before exiting with 130.
+"""
 
 from __future__ import annotations
 
 import argparse
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+EXIT_OK = 0
+EXIT_FAILED = 1
+EXIT_BAD_INPUT = 2
+EXIT_NO_CONNECTION = 3
 
 
 def register(commands: argparse._SubParsersAction, program: argparse._SubParsersAction | None = None) -> None:
-    """Add this area's subcommands. Filled in by the area's owner."""
+    """Add `simulate` and `program run` to the console script."""
+    simulate = commands.add_parser(
+        "simulate",
+        help="run the GRBL simulator behind a pseudo-terminal link",
+        description="Serve a GRBL 1.1h simulator on a pseudo-terminal and make LINK point to it, "
+        "so that any G-code sender (or `opencpm program run --port LINK`) can connect. Runs until "
+        "interrupted (Ctrl-C).",
+    )
+    simulate.add_argument("--link", required=True, metavar="PATH", help="symlink to create, e.g. ./ttyGRBL")
+    simulate.add_argument("--preset", choices=("ankle", "shoulder", "stock"), default="ankle",
+                          help="settings: the published ankle machine (default), or stock GRBL")
+    simulate.add_argument("--time-factor", type=float, default=1.0, metavar="F",
+                          help="run motion F times faster than real time (default 1)")
+    simulate.set_defaults(handler=_run_simulate)
+
+    if program is None:
+        return
+    run = program.add_parser(
+        "run",
+        help="stream a G-code program to a machine (or the simulator)",
+        description="Check the program, connect, stream it with character counting and report.",
+    )
+    run.add_argument("file", metavar="FILE.nc")
+    run.add_argument("--port", required=True, metavar="URL",
+                     help="/dev/ttyUSB0, a pty path, socket://host:port or sim://ankle")
+    run.add_argument("--baud", type=int, default=115200)
+    run.add_argument("--machine", choices=("ankle", "shoulder"), default="ankle",
+                     help="device profile to check against (default: the published ankle machine)")
+    run.add_argument("--side", choices=("right", "left"), default="right")
+    run.add_argument("--send-and-wait", action="store_true",
+                     help="send one line at a time (for comparison; slower on short segments)")
+    run.add_argument("--accept-settings", action="store_true",
+                     help="run even if the firmware's settings differ from the profile")
+    run.add_argument("--timeout", type=float, default=None, metavar="S",
+                     help="give up (and stop the machine) after S seconds")
+    run.add_argument("--json", action="store_true", help="print one JSON object")
+    run.set_defaults(handler=_run_program)
+
+
+# ---- simulate ---------------------------------------------------------------------------------
+
+
+def _run_simulate(args: argparse.Namespace) -> int:
+    if not args.time_factor > 0:
+        print("error: --time-factor must be positive", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    from opencpm.device.simulator import serve_link
+
+    print(f"GRBL simulator ({args.preset}, time factor {args.time_factor:g}) on {args.link}; Ctrl-C to stop",
+          file=sys.stderr)
+    try:
+        serve_link(args.link, preset=args.preset, time_factor=args.time_factor)
+    except KeyboardInterrupt:
+        pass
+    except (OSError, ValueError) as error:
+        print(f"error: {error}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    return EXIT_OK
+
+
+# ---- program run ------------------------------------------------------------------------------
+
+
+class _ProgressBar:
+    """A one-line progress bar on stderr, redrawn at most 10 times a second."""
+
+    def __init__(self, total: int, stream: Any = sys.stderr) -> None:
+        self.total = max(total, 1)
+        self.stream = stream
+        self._last = 0.0
+        self._shown = False
+
+    def update(self, acked: int, source_line: int | None, force: bool = False) -> None:
+        now = time.monotonic()
+        if not force and now - self._last < 0.1:
+            return
+        self._last = now
+        width = 30
+        filled = int(width * acked / self.total)
+        line = f"line {source_line}" if source_line is not None else ""
+        text = f"\r[{'#' * filled}{'-' * (width - filled)}] {100 * acked // self.total:3d}% {acked}/{self.total} {line}"
+        self.stream.write(text.ljust(72))
+        self.stream.flush()
+        self._shown = True
+
+    def done(self) -> None:
+        if self._shown:
+            self.stream.write("\n")
+            self.stream.flush()
+
+
+def _emit(args: argparse.Namespace, data: dict[str, Any], text_lines: list[str], code: int) -> int:
+    if args.json:
+        print(json.dumps(data))
+    else:
+        for line in text_lines:
+            print(line)
+    return code
+
+
+def _run_program(args: argparse.Namespace) -> int:
+    from opencpm.device.controller import Controller
+    from opencpm.device.errors import DeviceError
+    from opencpm.device.events import ControllerState, Progress
+    from opencpm.motion import envelope
+    from opencpm.motion.gcode import parse_program
+    from opencpm.motion.geometry import MachineKind, Side, default_profile
+
+    base: dict[str, Any] = {
+        "outcome": None, "wall_s": None, "lines_total": 0, "lines_sent": 0, "lines_ok": 0,
+        "lines_acked": 0, "errors": [], "alarm": None, "final_position": None, "violations": [],
+    }
+    path = Path(args.file)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as error:
+        base["outcome"] = "bad_input"
+        base["violations"] = [{"line": 0, "message": f"cannot read {path}: {error}", "code": "input"}]
+        return _emit(args, base, [f"error: cannot read {path}: {error}"], EXIT_BAD_INPUT)
+
+    # 1. Prove the program before a single byte goes out.
+    toolpath = parse_program(text)
+    profile = default_profile(MachineKind(args.machine))
+    result = envelope.check(toolpath, profile, Side(args.side))
+    base["lines_total"] = len(toolpath.lines)
+    if result.violations or not toolpath.lines:
+        problems = [d.as_dict() for d in result.violations] or [
+            {"line": 0, "message": "the program has no lines to send", "code": "empty"}
+        ]
+        base["outcome"] = "refused"
+        base["violations"] = problems
+        return _emit(args, base, [f"line {d['line']}: {d['message']}" for d in problems] + ["refused: nothing was sent"],
+                     EXIT_FAILED)
+
+    # 2. Connect.
+    controller = Controller(args.port, profile, baud=args.baud, name="cli", reconnect=False)
+    bar = _ProgressBar(len(toolpath.lines))
+
+    def on_event(event: Any) -> None:
+        if isinstance(event, Progress):
+            bar.update(event.lines_acked, event.source_line, force=event.lines_acked == event.lines_total)
+
+    controller.subscribe(on_event)
+    controller.start()
+    try:
+        if not controller.wait_connected(10.0):
+            reason = controller.snapshot().link_error or "no answer"
+            base["outcome"] = "not_connected"
+            return _emit(args, base, [f"error: cannot connect to {args.port}: {reason}"], EXIT_NO_CONNECTION)
+        snap = controller.snapshot()
+        if snap.settings_mismatch:
+            items = [d.describe() for d in snap.settings_mismatch]
+            if not args.accept_settings:
+                base["outcome"] = "settings_mismatch"
+                base["violations"] = [{"line": 0, "message": f"firmware setting {i}", "code": "settings"} for i in items]
+                return _emit(args, base, [f"firmware setting {i}" for i in items]
+                             + ["refused: the firmware's settings differ from the profile (--accept-settings to run anyway)"],
+                             EXIT_FAILED)
+            controller.acknowledge_settings()
+
+        # 3. Stream.
+        try:
+            controller.run_program(toolpath.lines, toolpath.line_numbers, label=path.name,
+                                   send_and_wait=args.send_and_wait)
+        except DeviceError as error:
+            base["outcome"] = "refused"
+            base["violations"] = [{"line": 0, "message": str(error), "code": error.kind}]
+            return _emit(args, base, [f"refused: {error}"], EXIT_FAILED)
+        deadline = None if args.timeout is None else time.monotonic() + args.timeout
+        finished = None
+        try:
+            while finished is None:
+                finished = controller.wait_for_program(0.25)
+                if finished is None and deadline is not None and time.monotonic() > deadline:
+                    controller.stop()
+                    finished = controller.wait_for_program(5.0)
+                    break
+        except KeyboardInterrupt:
+            try:
+                controller.stop()
+            except DeviceError:
+                controller.emergency_stop()
+            controller.wait_for_program(5.0)
+            bar.done()
+            print("interrupted: the machine was stopped", file=sys.stderr)
+            return 130
+        bar.done()
+        # A fresh report after the end gives the final position.
+        end = time.monotonic() + 3.0
+        while time.monotonic() < end:
+            s = controller.snapshot()
+            if s.state in (ControllerState.IDLE, ControllerState.ALARM, ControllerState.DISCONNECTED,
+                           ControllerState.HOLDING):
+                break
+            time.sleep(0.05)
+        time.sleep(0.25)
+        snap = controller.snapshot()
+    finally:
+        controller.close()
+
+    if finished is None:
+        base["outcome"] = "timeout"
+        return _emit(args, base, ["error: the run did not finish in time"], EXIT_FAILED)
+    data = dict(base)
+    data.update(
+        outcome=finished.outcome.value,
+        wall_s=finished.wall_s,
+        lines_total=finished.lines_total,
+        lines_sent=finished.lines_sent,
+        lines_ok=finished.lines_ok,
+        lines_acked=finished.lines_acked,
+        errors=[e.as_dict() for e in finished.errors],
+        alarm=finished.alarm,
+        final_position=None if snap.work is None else {"x": round(snap.work[0], 3), "y": round(snap.work[1], 3)},
+    )
+    pos = data["final_position"]
+    lines = [
+        f"outcome: {finished.outcome.value}" + (f" ({finished.reason})" if finished.reason not in ("", "completed") else ""),
+        f"wall time: {finished.wall_s:.3f} s (first byte to motion done)",
+        f"lines acknowledged: {finished.lines_ok} ok / {finished.lines_acked} answered / {finished.lines_total} total",
+        "errors: none" if not finished.errors else
+        "errors: " + "; ".join(f"line {e.line}: error:{e.code} {e.message}" for e in finished.errors),
+        "alarm: none" if finished.alarm is None else f"alarm: ALARM:{finished.alarm['code']} {finished.alarm['message']}",
+        "final position: unknown" if pos is None else f"final position: X{pos['x']:.3f} Y{pos['y']:.3f}",
+    ]
+    return _emit(args, data, lines, EXIT_OK if finished.outcome.value == "completed" else EXIT_FAILED)

@@ -86,6 +86,7 @@ from .events import (
     SettingsMismatch,
     StateChanged,
     StatusEvent,
+    fields_dict,
     jsonable,
 )
 from .streamer import DEFAULT_RX_SIZE, LineChannel, ProgramStream, StreamTag
@@ -121,7 +122,7 @@ class JogRequest:
     line: str | None
 
     def as_dict(self) -> dict[str, Any]:
-        return jsonable(self)
+        return fields_dict(self)
 
 
 @dataclass(frozen=True, slots=True)
@@ -167,6 +168,7 @@ class ControllerSnapshot:
     rx_size: int
     planner_blocks: int
     settings: dict[int, float] = field(default_factory=dict)
+    link_error: str | None = None  # why the last connection attempt or link failed
 
     @property
     def can_run(self) -> bool:
@@ -181,7 +183,7 @@ class ControllerSnapshot:
         def xy(v: tuple[float, float] | None) -> dict[str, float] | None:
             return None if v is None else {"x": round(v[0], 4), "y": round(v[1], 4)}
 
-        data = jsonable(self)
+        data = fields_dict(self)
         data["work"], data["machine"] = xy(self.work), xy(self.machine)
         data["can_run"] = self.can_run
         data["settings"] = {str(k): v for k, v in self.settings.items()}
@@ -253,6 +255,7 @@ class Controller:
         self._connected = False
         self._handshaking = False
         self._link_broken: str | None = None
+        self._link_error: str | None = None
         self._channel = LineChannel(DEFAULT_RX_SIZE)
         self._version: str | None = None
         self._planner_blocks = 15
@@ -411,6 +414,7 @@ class Controller:
                 rx_size=self._channel.rx_size,
                 planner_blocks=self._planner_blocks,
                 settings=dict(self._settings),
+                link_error=self._link_error,
             )
 
     # =========================================================================================
@@ -543,9 +547,9 @@ class Controller:
             self._critical_alarm = False
             if self._grbl_state == "Alarm":
                 self._grbl_state, self._grbl_sub = "Idle", None
-            self._poll_now_locked()
             self._update_state_locked("unlocked")
         self._dispatch_if_idle_thread()
+        self._wait_fresh_status()
 
     def set_work_zero(self) -> None:
         """Make the current position the workpiece zero (`G10 L20 P1 X0 Y0`, sent alone and
@@ -558,9 +562,9 @@ class Controller:
         with self._lock:
             self._position_trusted, self._untrusted_reason = True, ""
             self._jog_target = None
-            self._poll_now_locked()
             self._emit_locked(MessageEvent(text="work zero set at the current position"))
         self._dispatch_if_idle_thread()
+        self._wait_fresh_status()
 
     def confirm_position(self) -> None:
         """The operator confirms the machine is where the controller thinks it is."""
@@ -704,6 +708,23 @@ class Controller:
             future.result(COMMAND_TIMEOUT_S)
         except FutureTimeout:
             raise CommandFailed(f"{what}: the controller did not answer") from None
+
+    def _wait_fresh_status(self, timeout: float = 1.0) -> None:
+        """After a command that changes what reports say (new zero, unlock), wait for a report
+        requested after it, so that the caller's next snapshot shows the new state."""
+        with self._lock:
+            if not self._connected:
+                return
+            self._poll_now_locked(force=True)
+            wanted = self._poll_seq
+        if not self._waits_allowed():
+            return
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            with self._lock:
+                if self._status_seq >= wanted or not self._connected:
+                    return
+            time.sleep(0.005)
 
     def _write_locked(self, data: bytes) -> None:
         try:
@@ -1010,6 +1031,7 @@ class Controller:
             self._last_rx = time.monotonic()
             self._handshaking = False
             self._connected = True
+            self._link_error = None
             self._expected_reset = None
             if self._grbl_state == "Alarm" and self._position_trusted:
                 self._position_trusted = False
@@ -1103,7 +1125,8 @@ class Controller:
             was_moving = self._grbl_state in ("Run", "Jog", "Hold", "Home") or (
                 self._run is not None and not self._run.finished
             )
-            had_link = self._connected or self._handshaking
+            had_link = self._connected
+            self._link_error = reason
             self._transport.disconnect()
             self._connected = False
             self._handshaking = False

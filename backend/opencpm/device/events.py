@@ -28,10 +28,10 @@ def _xy(value: XY | None) -> dict[str, float] | None:
 def jsonable(value: Any) -> Any:
     """A JSON-able copy of `value`: dataclasses and objects with `as_dict`/`model_dump`
     become dicts, tuples lists, enums their values, non-finite floats None."""
-    if value is None or isinstance(value, (bool, int, str)):
-        return value
     if isinstance(value, enum.Enum):
         return jsonable(value.value)
+    if value is None or isinstance(value, (bool, int, str)):
+        return value
     if isinstance(value, float):
         return value if math.isfinite(value) else None
     if hasattr(value, "as_dict") and callable(value.as_dict):
@@ -39,12 +39,17 @@ def jsonable(value: Any) -> Any:
     if hasattr(value, "model_dump") and callable(value.model_dump):
         return jsonable(value.model_dump(mode="json"))
     if dataclasses.is_dataclass(value) and not isinstance(value, type):
-        return {f.name: jsonable(getattr(value, f.name)) for f in dataclasses.fields(value)}
+        return fields_dict(value)
     if isinstance(value, dict):
         return {str(k): jsonable(v) for k, v in value.items()}
     if isinstance(value, (list, tuple, set, frozenset)):
         return [jsonable(v) for v in value]
     return str(value)
+
+
+def fields_dict(value: Any) -> dict[str, Any]:
+    """A dataclass instance's fields as a JSON-able dict (for `as_dict` implementations)."""
+    return {f.name: jsonable(getattr(value, f.name)) for f in dataclasses.fields(value)}
 
 
 class ControllerState(enum.StrEnum):

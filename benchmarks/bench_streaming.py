@@ -1,0 +1,144 @@
+"""Streaming benchmark: real run time on the simulator vs the planner's prediction.
+
+    .venv/bin/python benchmarks/bench_streaming.py [--time-factor 1] [--no-write] [--quick]
+
+For two dense programs, streamed through a real pseudo-terminal to the GRBL simulator (ankle
+preset: the published machine's settings) at time factor 1 (real time):
+
+- circle: a 50 mm diameter circle as 720 G1 segments (0.22 mm each) at F1000;
+- word: a word of letters traced by the big toe (the compiler's single-stroke font), F1000;
+
+it prints (actual run time) / (planner-predicted time) for character counting and for
+send-and-wait side by side. Actual run time is the controller's `ProgramFinished.wall_s`: from
+the first byte sent to the `ok` of the closing `G4 P0.01` (GRBL answers a dwell only once the
+planner has drained), minus that 0.01 s dwell. The prediction is `motion.planner.simulate` with
+the same settings. Target: character counting within 2 % of the prediction. Send-and-wait is
+there for contrast: with one line in flight the planner never holds more than a block or two,
+so every short segment must be able to stop at its end.
+
+Figures are printed and written to benchmarks/results/streaming.json. Not a timed test.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import platform
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from opencpm.device.controller import Controller
+from opencpm.device.events import Outcome
+from opencpm.device.simulator import start_pty_simulator
+from opencpm.motion.compiler import compile_routine
+from opencpm.motion.gcode import parse_program
+from opencpm.motion.geometry import Side, published_ankle_profile
+from opencpm.motion.movements import Routine
+from opencpm.motion.planner import simulate
+
+RESULTS = Path(__file__).resolve().parent / "results" / "streaming.json"
+TARGET_RATIO_ERROR = 0.02
+DRAIN_DWELL_S = 0.01
+
+
+def circle_program(diameter: float = 50.0, segments: int = 720, feed: float = 1000.0) -> str:
+    r = diameter / 2
+    lines = ["G21 G90 G17 G94", f"G1 X{r:.3f} Y0 F{feed:g}"]
+    for i in range(1, segments + 1):
+        a = 2 * math.pi * i / segments
+        lines.append(f"G1 X{r * math.cos(a):.3f} Y{r * math.sin(a):.3f}")
+    lines += ["G1 X0 Y0", "M2"]
+    return "\n".join(lines) + "\n"
+
+
+def word_program(text: str, feed: float) -> str:
+    profile = published_ankle_profile()
+    routine = Routine.model_validate({
+        "name": "benchmark word",
+        "movements": [{"type": "letters", "text": text, "reach_x": {"mm": 80}, "reach_y": {"mm": 40},
+                       "feed": feed, "cycles": 1}],
+    })
+    return compile_routine(routine, profile, Side.RIGHT).text
+
+
+def run_one(sim: Any, text: str, send_and_wait: bool) -> dict[str, Any]:
+    profile = published_ankle_profile()
+    toolpath = parse_program(text)
+    assert toolpath.ok, toolpath.errors
+    predicted = simulate(toolpath, profile.grbl).duration_s
+    controller = Controller(sim.port, profile, name="bench", poll_hz=10.0, reconnect=False)
+    controller.start()
+    try:
+        if not controller.wait_connected(10.0):
+            raise SystemExit(f"cannot connect: {controller.snapshot().link_error}")
+        # Start every run from the workpiece zero.
+        if controller.snapshot().work != (0.0, 0.0):
+            controller.go_to_zero(1000.0)
+            controller.wait_for_program(120.0)
+            time.sleep(0.3)
+        controller.run_program(toolpath.lines, toolpath.line_numbers, label="bench", send_and_wait=send_and_wait)
+        finished = controller.wait_for_program(predicted * 6 + 60.0)
+    finally:
+        controller.close()
+    if finished is None or finished.outcome is not Outcome.COMPLETED:
+        raise SystemExit(f"run failed: {finished}")
+    actual = finished.wall_s - DRAIN_DWELL_S
+    return {
+        "mode": "send_and_wait" if send_and_wait else "character_counting",
+        "lines": finished.lines_ok,
+        "predicted_s": round(predicted, 3),
+        "actual_s": round(actual, 3),
+        "ratio": round(actual / predicted, 4),
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--time-factor", type=float, default=1.0)
+    parser.add_argument("--word", default="CPM")
+    parser.add_argument("--no-write", action="store_true")
+    parser.add_argument("--quick", action="store_true", help="character counting only")
+    args = parser.parse_args(argv)
+
+    programs = {"circle_720_segments_F1000": circle_program(), f"word_{args.word}_F1000": word_program(args.word, 1000.0)}
+    results: dict[str, Any] = {}
+    for name, text in programs.items():
+        rows = []
+        for send_and_wait in (False,) if args.quick else (False, True):
+            sim = start_pty_simulator(time_factor=args.time_factor, preset="ankle")
+            try:
+                row = run_one(sim, text, send_and_wait)
+                row["lost_rx_bytes"] = sim.stats.lost_rx_bytes
+            finally:
+                sim.stop()
+            if args.time_factor != 1.0:
+                row["actual_s_scaled_to_real_time"] = round(row["actual_s"] * args.time_factor, 3)
+                row["ratio"] = round(row["actual_s"] * args.time_factor / row["predicted_s"], 4)
+            rows.append(row)
+            print(f"{name:32s} {row['mode']:20s} lines {row['lines']:4d}  predicted {row['predicted_s']:7.3f} s  "
+                  f"actual {row['actual_s']:7.3f} s  ratio {row['ratio']:.4f}", flush=True)
+        results[name] = rows
+    cc = [r for rows in results.values() for r in rows if r["mode"] == "character_counting"]
+    within = all(abs(r["ratio"] - 1.0) <= TARGET_RATIO_ERROR for r in cc)
+    summary = {
+        "benchmark": "streaming efficiency: actual run time / planner-predicted time",
+        "time_factor": args.time_factor,
+        "programs": results,
+        "target": f"character counting within {TARGET_RATIO_ERROR:.0%} of the prediction",
+        "character_counting_within_target": within,
+        "python": platform.python_version(),
+        "machine": platform.machine(),
+    }
+    print(f"character counting within {TARGET_RATIO_ERROR:.0%}: {'yes' if within else 'NO'}")
+    if not args.no_write:
+        RESULTS.parent.mkdir(parents=True, exist_ok=True)
+        RESULTS.write_text(json.dumps(summary, indent=2) + "\n")
+        print(f"written to {RESULTS}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

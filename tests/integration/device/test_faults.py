@@ -1,0 +1,194 @@
+"""Faults and stops: cable pulled, spontaneous reset, alarms, stop vs emergency stop, mismatch."""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+
+from opencpm.device.errors import InvalidState, PositionUntrusted, SettingsNotAcknowledged
+from opencpm.device.events import (
+    AlarmEvent,
+    Connected,
+    ControllerState,
+    Disconnected,
+    Outcome,
+    ProgramFinished,
+    Reconnecting,
+    SettingsMismatch,
+    StateChanged,
+)
+
+LONG_MOVES = ["G1X30Y0F600", "G1X30Y30", "G1X0Y30", "G1X0Y0"] * 3
+
+
+def start_long_run(sim, controller, wait_until) -> None:
+    controller.run_program(LONG_MOVES, label="square")
+    wait_until(lambda: sim.position[0] > 2.0, 10.0)  # moving
+
+
+def still(sim, seconds: float = 0.5) -> bool:
+    before = sim.position
+    time.sleep(seconds)
+    return sim.position == before
+
+
+def test_cable_pulled_mid_run_disconnects_safely_and_reconnects_without_motion(make_sim, make_controller, wait_until) -> None:
+    sim = make_sim(time_factor=5.0)
+    controller = make_controller(sim)
+    start_long_run(sim, controller, wait_until)
+    mark = controller.log.mark()
+    sim.faults.drop_connection()
+    controller.log.wait_for(Disconnected, since=mark, timeout=5.0)
+    finished = controller.log.wait_for(ProgramFinished, since=mark)
+    assert finished.outcome is Outcome.DISCONNECTED
+    snap = controller.snapshot()
+    assert not snap.connected and snap.state is ControllerState.DISCONNECTED
+    assert not snap.position_trusted  # the link died while moving
+    controller.log.wait_for(Reconnecting, since=mark, timeout=5.0)
+
+    sim.faults.reconnect()
+    controller.log.wait_for(Connected, since=mark, timeout=15.0)
+    wait_until(lambda: controller.snapshot().state in (ControllerState.IDLE, ControllerState.ALARM), 5.0)
+    assert still(sim, 0.8), "after reconnecting the machine does not move by itself"
+    snap = controller.snapshot()
+    assert snap.program is None and snap.last_program.outcome is Outcome.DISCONNECTED
+    with pytest.raises(InvalidState):
+        controller.run_program(["G1X1F100"])  # position lost (or alarm): refused until re-zeroed
+
+
+def test_spontaneous_reset_mid_run_stops_the_stream_for_good(make_sim, make_controller, wait_until) -> None:
+    sim = make_sim(time_factor=5.0)
+    controller = make_controller(sim)
+    start_long_run(sim, controller, wait_until)
+    mark = controller.log.mark()
+    sim.faults.reset()
+    finished = controller.log.wait_for(ProgramFinished, since=mark, timeout=5.0)
+    assert finished.outcome is Outcome.RESET
+    received = sim.stats.lines_received
+    time.sleep(0.8)
+    assert sim.stats.lines_received == received, "the stream is not restarted after a reset"
+    snap = controller.snapshot()
+    assert snap.program is None and not snap.position_trusted
+    assert snap.state in (ControllerState.IDLE, ControllerState.ALARM)
+
+
+def test_alarm_mid_run_is_reported_with_its_meaning_and_needs_unlock(make_sim, make_controller, wait_until) -> None:
+    sim = make_sim(time_factor=5.0)
+    controller = make_controller(sim)
+    start_long_run(sim, controller, wait_until)
+    mark = controller.log.mark()
+    sim.faults.raise_alarm(1)
+    alarm = controller.log.wait_for(AlarmEvent, since=mark, timeout=5.0)
+    assert alarm.code == 1 and "limit" in alarm.meaning.lower()
+    finished = controller.log.wait_for(ProgramFinished, since=mark)
+    assert finished.outcome is Outcome.ALARM and finished.alarm == {"code": 1, "message": alarm.meaning}
+    wait_until(lambda: controller.snapshot().state is ControllerState.ALARM, 5.0)
+    assert controller.snapshot().last_alarm.code == 1
+    with pytest.raises(InvalidState):
+        controller.run_program(["G1X1F100"])
+    with pytest.raises(InvalidState):
+        controller.jog_step(1.0, 0.0, 100.0)
+
+    controller.unlock()
+    wait_until(lambda: controller.snapshot().state is ControllerState.IDLE, 5.0)
+    with pytest.raises(PositionUntrusted):
+        controller.run_program(["G1X1F100"])  # a hard limit loses the position
+    controller.set_work_zero()
+    controller.run_program(["G1X1F600", "G1X0"])
+    assert controller.wait_for_program(10.0).outcome is Outcome.COMPLETED
+
+
+def test_clean_stop_keeps_the_position_and_raises_no_alarm(make_sim, make_controller, wait_until) -> None:
+    sim = make_sim(time_factor=5.0)
+    controller = make_controller(sim)
+    start_long_run(sim, controller, wait_until)
+    mark = controller.log.mark()
+    controller.stop()
+    finished = controller.log.wait_for(ProgramFinished, since=mark, timeout=5.0)
+    assert finished.outcome is Outcome.STOPPED
+    wait_until(lambda: controller.snapshot().state is ControllerState.IDLE, 10.0)
+    assert controller.log.since(mark, AlarmEvent) == []
+    assert still(sim, 0.5)
+    snap = controller.snapshot()
+    assert snap.position_trusted and snap.last_alarm is None
+    assert abs(snap.machine[0] - sim.position[0]) < 1e-6 and abs(snap.machine[1] - sim.position[1]) < 1e-6
+    controller.run_program(["G1X0Y0F1000"])  # runnable at once
+    assert controller.wait_for_program(20.0).outcome is Outcome.COMPLETED
+
+
+def test_hold_and_resume(make_sim, make_controller, wait_until) -> None:
+    sim = make_sim(time_factor=5.0)
+    controller = make_controller(sim)
+    controller.run_program(["G1X20F600", "G1X0"], label="there and back")
+    wait_until(lambda: sim.position[0] > 2.0, 10.0)
+    controller.hold("therapist pressed pause")
+    wait_until(lambda: controller.snapshot().grbl_state == "Hold:0", 5.0)
+    assert controller.snapshot().state is ControllerState.HOLDING
+    assert controller.snapshot().hold_reason == "therapist pressed pause"
+    assert still(sim, 0.5)
+    with pytest.raises(InvalidState):
+        controller.jog_step(1.0, 0.0, 100.0)  # no jog queued behind a hold
+    controller.resume()
+    finished = controller.wait_for_program(20.0)
+    assert finished.outcome is Outcome.COMPLETED
+    wait_until(lambda: controller.snapshot().state is ControllerState.IDLE, 5.0)
+    assert abs(sim.position[0]) < 1e-6
+
+
+def test_emergency_stop_needs_unlock_and_re_zero(make_sim, make_controller, wait_until) -> None:
+    sim = make_sim(time_factor=5.0)
+    controller = make_controller(sim)
+    start_long_run(sim, controller, wait_until)
+    mark = controller.log.mark()
+    controller.emergency_stop()
+    alarm = controller.log.wait_for(AlarmEvent, since=mark, timeout=5.0)
+    assert alarm.code == 3
+    finished = controller.log.wait_for(ProgramFinished, since=mark)
+    assert finished.outcome is Outcome.EMERGENCY_STOPPED
+    wait_until(lambda: controller.snapshot().state is ControllerState.ALARM, 5.0)
+    assert still(sim, 0.4)
+    with pytest.raises(InvalidState):
+        controller.run_program(["G1X0F100"])
+    controller.unlock()
+    wait_until(lambda: controller.snapshot().state is ControllerState.IDLE, 5.0)
+    with pytest.raises(PositionUntrusted):
+        controller.run_program(["G1X0F100"])
+    with pytest.raises(PositionUntrusted):
+        controller.go_to_zero(300.0)
+    # The operator jogs to the neutral position, re-zeroes, and may run again.
+    controller.set_work_zero()
+    snap = controller.snapshot()
+    assert snap.position_trusted and abs(snap.work[0]) < 1e-6
+    controller.run_program(["G1X1F600", "G1X0"])
+    assert controller.wait_for_program(10.0).outcome is Outcome.COMPLETED
+
+
+def test_settings_mismatch_blocks_running_until_acknowledged(make_sim, make_controller) -> None:
+    sim = make_sim(time_factor=20.0, preset="stock")
+    controller = make_controller(sim)
+    mismatch = controller.log.wait_for(SettingsMismatch)
+    numbers = {d.number for d in mismatch.items}
+    assert {100, 101, 110, 111, 120, 121, 130, 131} <= numbers
+    steps = next(d for d in mismatch.items if d.number == 100)
+    assert (steps.expected, steps.actual) == (25.0, 250.0)
+    with pytest.raises(SettingsNotAcknowledged):
+        controller.run_program(["G1X1F100"])
+    with pytest.raises(SettingsNotAcknowledged):
+        controller.jog_step(1.0, 0.0, 100.0)
+    assert not controller.snapshot().can_run
+    controller.acknowledge_settings()
+    assert controller.snapshot().can_run
+    controller.run_program(["G1X1F100", "G1X0"])
+    assert controller.wait_for_program(20.0).outcome is Outcome.COMPLETED
+
+
+def test_a_port_that_does_not_exist_reports_and_keeps_retrying(make_controller, tmp_path) -> None:
+    controller = make_controller(str(tmp_path / "ttyNothing"), connect=False)
+    controller.log.wait_for(Reconnecting, timeout=5.0)
+    snap = controller.snapshot()
+    assert not snap.connected and "does not exist" in (snap.link_error or "")
+    assert snap.state in (ControllerState.DISCONNECTED, ControllerState.CONNECTING)
+    with pytest.raises(InvalidState.__mro__[1]):  # DeviceError: NotConnected
+        controller.hold()
+    assert controller.log.of(StateChanged)

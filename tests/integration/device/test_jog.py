@@ -1,0 +1,133 @@
+"""Jogging against the simulator: hold-to-run stops promptly, limits clamp every target."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import pytest
+
+from opencpm.device.errors import InvalidState
+from opencpm.device.events import ControllerState
+from opencpm.motion.geometry import Box
+
+STEP_MM = 1 / 25
+
+
+class PositionRecorder:
+    """Samples the simulator's true machine position every few ms in a thread."""
+
+    def __init__(self, sim, period: float = 0.005) -> None:
+        self.sim = sim
+        self.period = period
+        self.samples: list[tuple[float, float, float]] = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            x, y = self.sim.position[0], self.sim.position[1]
+            self.samples.append((time.monotonic(), x, y))
+            time.sleep(self.period)
+
+    def __enter__(self) -> PositionRecorder:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        self._thread.join()
+
+    def last_motion_time(self) -> float:
+        """Time of the last sample whose position differs from the previous one."""
+        last = self.samples[0][0]
+        for (t0, x0, y0), (t1, x1, y1) in zip(self.samples, self.samples[1:]):
+            if (x0, y0) != (x1, y1):
+                last = t1
+        return last
+
+
+def test_continuous_jog_stops_within_half_a_second_of_release_and_never_moves_again(
+    make_sim, make_controller, wait_until) -> None:
+    sim = make_sim(time_factor=1.0)  # real time on purpose: this is about the operator's feel
+    controller = make_controller(sim, poll_hz=10.0)
+    with PositionRecorder(sim) as recorder:
+        controller.jog_start(1.0, 0.0, 300.0)
+        wait_until(lambda: sim.position[0] > 1.0, 3.0)  # moving at speed (about 5 mm/s)
+        time.sleep(0.4)
+        released_at = time.monotonic()
+        controller.jog_release()
+        wait_until(lambda: controller.snapshot().state is ControllerState.IDLE, 3.0)
+        stopped_x = sim.position[0]
+        time.sleep(1.0)  # a ghost jog would move now
+    assert sim.position[0] == stopped_x, "no movement after the jog stopped"
+    stop_delay = recorder.last_motion_time() - released_at
+    assert stop_delay < 0.5, f"stopped {stop_delay:.3f} s after release"
+    assert stopped_x > 1.0
+    # The controller's position agrees with the machine's once idle.
+    work = controller.snapshot().work
+    assert abs(work[0] - stopped_x) < 1e-6
+
+
+def test_continuous_jog_toward_a_limit_stops_at_it(make_sim, make_controller, wait_until) -> None:
+    sim = make_sim(time_factor=10.0)
+    controller = make_controller(sim)
+    controller.set_allowed_box(Box(x_min=-3.0, x_max=3.0, y_min=-2.0, y_max=2.0))
+    with PositionRecorder(sim, period=0.002) as recorder:
+        controller.jog_start(1.0, 1.0, 300.0)
+        # It reaches the box's corner and stays there, though the button is still held.
+        wait_until(lambda: abs(sim.position[0] - 3.0) < 1e-6 and abs(sim.position[1] - 2.0) < 1e-6, 10.0)
+        time.sleep(0.5)
+        controller.jog_release()
+        wait_until(lambda: controller.snapshot().state is ControllerState.IDLE, 3.0)
+    assert max(x for _, x, _ in recorder.samples) <= 3.0 + 1e-9
+    assert max(y for _, _, y in recorder.samples) <= 2.0 + 1e-9
+    assert (sim.position[0], sim.position[1]) == pytest.approx((3.0, 2.0), abs=1e-6)
+
+
+def test_a_step_jog_beyond_the_limit_is_clamped_never_sent_raw(make_sim, make_controller, wait_until) -> None:
+    sim = make_sim(time_factor=20.0)
+    controller = make_controller(sim)
+    controller.set_allowed_box(Box(x_min=-10.0, x_max=4.0, y_min=-10.0, y_max=10.0))
+    request = controller.jog_step(500.0, 0.0, 300.0)
+    assert request.clamped and request.requested == (500.0, 0.0)
+    assert request.target == (4.0, 0.0)
+    assert request.line == "$J=G21G91X4Y0F300"
+    wait_until(lambda: controller.snapshot().state is ControllerState.IDLE and abs(sim.position[0] - 4.0) < 1e-6, 10.0)
+    # Already at the edge: a further jog outward sends nothing at all.
+    received = sim.stats.lines_received
+    again = controller.jog_step(1.0, 0.0, 300.0)
+    assert again.line is None and again.clamped
+    time.sleep(0.2)
+    assert sim.stats.lines_received == received
+    assert sim.position[0] == pytest.approx(4.0, abs=1e-6)
+
+
+def test_jog_feed_is_capped_and_jogs_are_refused_while_running(make_sim, make_controller, wait_until) -> None:
+    sim = make_sim(time_factor=10.0)
+    controller = make_controller(sim)
+    request = controller.jog_step(1.0, -1.0, 5000.0)
+    assert request.line == "$J=G21G91X1Y-1F300"
+    wait_until(lambda: controller.snapshot().state is ControllerState.IDLE, 5.0)
+    controller.run_program(["G1X20F300", "G1X0"])
+    with pytest.raises(InvalidState):
+        controller.jog_step(1.0, 0.0, 100.0)
+    with pytest.raises(InvalidState):
+        controller.jog_start(1.0, 0.0, 100.0)
+    controller.stop()
+    assert controller.wait_for_program(10.0) is not None
+
+
+def test_default_allowed_box_is_travel_and_anatomical_caps_of_both_sides(make_sim, make_controller, profile) -> None:
+    from opencpm.motion.envelope import allowed_box
+    from opencpm.motion.geometry import Side
+
+    sim = make_sim()
+    controller = make_controller(sim)
+    box = controller.allowed_box()
+    for side in (Side.RIGHT, Side.LEFT):
+        side_box = allowed_box(profile, side, None)
+        assert side_box.x_min <= box.x_min and box.x_max <= side_box.x_max
+        assert side_box.y_min <= box.y_min and box.y_max <= side_box.y_max
+    travel = profile.travel
+    assert travel.x_min <= box.x_min and box.x_max <= travel.x_max
