@@ -20,8 +20,10 @@ whole steps itself, so a target on the grid is executed exactly, and rounding to
 means the motors never go further than the geometry that was proven: a stroke to a pain-free
 limit lands on the last step inside it. Arcs need their end point on the circle within 5 um
 (GRBL's error:33 check), which the step grid cannot give, so arc end points and centres (and the
-move that leads into an arc) are rounded towards neutral to 0.001 mm instead. Custom programs
-are kept at 0.001 mm for the same reason. No line carries more than 3 decimals or a Z word.
+move that leads into an arc) are rounded towards neutral to 0.001 mm instead; GRBL then rounds
+the arc's chord points to the nearest step, at most half a step (0.02 mm) off the true circle.
+The same rules apply to custom programs, which are re-emitted from their parsed form. No line
+carries more than 3 decimals or a Z word.
 
 `compile_and_prove` parses its own output with the same parser every program goes through and
 runs the envelope check on it; a program with any violation is never returned, only
@@ -39,7 +41,6 @@ from opencpm.motion.envelope import CheckResult, PatientLimits
 from opencpm.motion.geometry import DeviceProfile, Side
 from opencpm.motion.movements import (
     ArcStep,
-    CustomSpec,
     HoldStep,
     LineStep,
     MovementError,
@@ -459,17 +460,16 @@ class _Writer:
     # -- moves ----------------------------------------------------------------------------
 
     def movement(self, index: int, spec: MovementSpec, steps: Sequence[Step]) -> None:
-        fine_program = isinstance(spec, CustomSpec)
         for i, step in enumerate(steps):
             entry = _entry(index, spec.type, step.cycle, step.stroke,
                            step.phase if not isinstance(step, PauseStep) else Phase.MOTION)  # fmt: skip
             if isinstance(step, LineStep):
                 leads_into_arc = i + 1 < len(steps) and isinstance(steps[i + 1], ArcStep)
-                target = self.quantise(step.to, fine_program or leads_into_arc)
+                target = self.quantise(step.to, fine=leads_into_arc)
                 if step.rapid:
                     self._line("G0", target, None, entry)
                 elif step.smooth:
-                    self._smooth_line(target, step.feed, entry, fine_program or leads_into_arc)
+                    self._smooth_line(target, step.feed, entry, leads_into_arc)
                 else:
                     self._line("G1", target, step.feed, entry)
             elif isinstance(step, ArcStep):

@@ -105,7 +105,7 @@ def layout(text: str) -> list[tuple[str, list[Point]]]:
     ValueError naming the characters the font does not have."""
     missing = unsupported_characters(text)
     if missing:
-        raise ValueError(_missing_message(missing))
+        raise ValueError(missing_message(missing))
     placed: list[tuple[str, list[Point]]] = []
     for index, char in enumerate(text.upper()):
         if char == " ":
@@ -122,6 +122,6 @@ def bounds(glyphs: Sequence[tuple[str, Sequence[Point]]]) -> tuple[float, float,
     return min(xs), max(xs), min(ys), max(ys)
 
 
-def _missing_message(missing: list[str]) -> str:
+def missing_message(missing: list[str]) -> str:
     shown = ", ".join(repr(c) for c in missing)
     return f"the letter font has no {shown}: use A-Z, 0-9 and spaces"

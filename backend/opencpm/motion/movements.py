@@ -428,7 +428,7 @@ class LettersSpec(_Spec):
             raise ValueError("the text must contain at least one letter or digit")
         missing = font.unsupported_characters(text)
         if missing:
-            raise ValueError(font._missing_message(missing))
+            raise ValueError(font.missing_message(missing))
         return text
 
 

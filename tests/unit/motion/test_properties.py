@@ -97,7 +97,7 @@ def movements_within(draw: st.DrawFn, sc: Scenario) -> dict[str, Any]:
     mapping = sc.profile.axes.for_side(sc.side)
     kind = draw(st.sampled_from([
         "stroke", "two_way_stroke", "circle", "ellipse", "square", "rectangle", "triangle",
-        "saw", "arc", "v_shape", "figure_eight", "spiral", "letters",
+        "saw", "arc", "v_shape", "figure_eight", "spiral", "letters", "custom",
     ]))  # fmt: skip
     common: dict[str, Any] = {
         "type": kind,
@@ -161,9 +161,44 @@ def movements_within(draw: st.DrawFn, sc: Scenario) -> dict[str, Any]:
         if draw(st.booleans()):
             spec["start_radius"] = {"mm": end_mm * draw(st.floats(0.05, 0.9))}
         return spec
+    if kind == "custom":
+        return {"type": "custom", "cycles": common["cycles"],
+                "gcode": draw(custom_programs(sc, common["feed"]))}  # fmt: skip
     text = draw(st.text(alphabet="ABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789", min_size=1,
                         max_size=3))  # fmt: skip
     return {**common, "text": text}
+
+
+def _decimal(value: float) -> str:
+    """`value` written with 3 decimals, rounded towards zero (so it stays inside the box)."""
+    return f"{math.trunc(value * 1000) / 1000:.3f}"
+
+
+@st.composite
+def custom_programs(draw: st.DrawFn, sc: Scenario, feed: float) -> str:
+    """A therapist's program inside the box: G1 moves (absolute or incremental), dwells."""
+    box = sc.box
+    points = draw(st.lists(
+        st.tuples(st.floats(0.0, 1.0), st.floats(0.0, 1.0)), min_size=1, max_size=6,
+    ))  # fmt: skip
+    absolute = [
+        (float(_decimal(box.x_min + fx * (box.x_max - box.x_min))),
+         float(_decimal(box.y_min + fy * (box.y_max - box.y_min))))
+        for fx, fy in points
+    ]  # fmt: skip
+    incremental = draw(st.booleans())
+    lines = ["G21 G91" if incremental else "G21 G90", f"F{_decimal(feed)}"]
+    x, y = 0.0, 0.0
+    for px, py in absolute:
+        if incremental:
+            lines.append(f"G1 X{px - x:.3f} Y{py - y:.3f} Z1")
+        else:
+            lines.append(f"G1 X{px:.3f} Y{py:.3f} ; to a point")
+        x, y = px, py
+        if draw(st.booleans()):
+            lines.append("G4 P0.2")
+    lines.append("M30")
+    return "\n".join(lines)
 
 
 @st.composite
@@ -204,6 +239,10 @@ def test_routines_within_the_limits_prove_and_stay_inside(case: tuple[Scenario, 
         assert _inside(sc.box, simulation.extent.x_max, simulation.extent.y_max, tolerance)
     for _, x, y in simulation.trajectory:
         assert _inside(sc.box, x, y, tolerance), (x, y, sc.box)
+    # The trace has one entry per line, movements in order.
+    assert len(program.trace) == len(program.lines)
+    indices = [e.movement_index for e in program.trace if e.movement_index is not None]
+    assert indices == sorted(indices) and set(indices) == set(range(len(routine.movements)))
     # Every program ends where it started: at neutral.
     _, x_end, y_end = simulation.trajectory[-1]
     assert abs(x_end) < 1e-9 and abs(y_end) < 1e-9
