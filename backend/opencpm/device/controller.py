@@ -354,7 +354,14 @@ class Controller:
         return unsubscribe
 
     def wait_connected(self, timeout: float) -> bool:
-        return self._connected_event.wait(timeout)
+        """True once connected; False after `timeout`, or as soon as a controller without
+        `reconnect` has given up (see `snapshot().link_error` for why)."""
+        deadline = time.monotonic() + timeout
+        while not self._connected_event.wait(min(0.05, max(0.0, deadline - time.monotonic()))):
+            thread = self._thread
+            if time.monotonic() >= deadline or thread is None or not thread.is_alive():
+                return self._connected_event.is_set()
+        return True
 
     def wait_for_program(self, timeout: float) -> ProgramFinished | None:
         """Block until the current (or last) run has finished; its ProgramFinished event."""

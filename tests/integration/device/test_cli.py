@@ -1,0 +1,95 @@
+"""`opencpm program run` end to end: the console script streams to the simulator's pty."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+OPENCPM = [sys.executable, "-m", "opencpm.cli"]
+
+PROGRAM = """\
+(a small routine: out, an arc, back)
+G21 G90 G17 G94
+G0 X0 Y0
+G1 X10 Y5 F800
+G2 X20 Y5 I5 J0
+G1 Y-5
+G1 X0 Y0
+M2
+"""
+
+
+def run_cli(*args: str, timeout: float = 60.0) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([*OPENCPM, *args], capture_output=True, text=True, timeout=timeout)
+
+
+def test_program_run_json_end_to_end(make_sim, tmp_path: Path) -> None:
+    sim = make_sim(time_factor=10.0)
+    program = tmp_path / "routine.nc"
+    program.write_text(PROGRAM)
+    done = run_cli("program", "run", str(program), "--port", sim.port, "--json")
+    assert done.returncode == 0, done.stderr + done.stdout
+    result = json.loads(done.stdout)
+    assert result["outcome"] == "completed"
+    assert result["lines_sent"] == result["lines_ok"] == result["lines_total"] == 7
+    assert result["errors"] == [] and result["alarm"] is None
+    assert result["final_position"] == {"x": 0.0, "y": 0.0}
+    assert 0 < result["wall_s"] < 30
+    assert "100%" in done.stderr  # the progress bar ran on stderr
+    assert sim.stats.lost_rx_bytes == 0
+
+
+def test_program_run_text_report(make_sim, tmp_path: Path) -> None:
+    sim = make_sim(time_factor=20.0)
+    program = tmp_path / "routine.nc"
+    program.write_text("G21 G90\nG1 X5 Y5 F1000\nG1 X0 Y0\n")
+    done = run_cli("program", "run", str(program), "--port", sim.port, "--send-and-wait")
+    assert done.returncode == 0, done.stderr
+    assert "outcome: completed" in done.stdout
+    assert "lines acknowledged: 3 ok" in done.stdout
+    assert "final position: X0.000 Y0.000" in done.stdout
+
+
+def test_a_program_beyond_the_travel_is_refused_before_any_byte(make_sim, tmp_path: Path) -> None:
+    sim = make_sim(time_factor=20.0)
+    program = tmp_path / "too_far.nc"
+    program.write_text("G21 G90\nG1 X500 F500\n")
+    before = sim.stats.bytes_received
+    done = run_cli("program", "run", str(program), "--port", sim.port, "--json")
+    assert done.returncode == 1
+    result = json.loads(done.stdout)
+    assert result["outcome"] == "refused" and result["violations"]
+    assert result["violations"][0]["line"] == 2
+    assert sim.stats.bytes_received == before, "nothing was sent"
+
+
+def test_a_bad_program_and_a_missing_file_are_reported_without_traceback(tmp_path: Path) -> None:
+    program = tmp_path / "bad.nc"
+    program.write_text("G1 X5 F100\nM3 S1000\n")
+    done = run_cli("program", "run", str(program), "--port", "/dev/does-not-exist")
+    assert done.returncode == 1 and "line 2" in done.stdout and "Traceback" not in done.stderr
+    missing = run_cli("program", "run", str(tmp_path / "nope.nc"), "--port", "/dev/null", "--json")
+    assert missing.returncode == 2 and json.loads(missing.stdout)["outcome"] == "bad_input"
+
+
+def test_settings_mismatch_refuses_unless_accepted(make_sim, tmp_path: Path) -> None:
+    sim = make_sim(time_factor=20.0, preset="stock")
+    program = tmp_path / "small.nc"
+    program.write_text("G21 G90\nG1 X2 F300\nG1 X0\n")
+    refused = run_cli("program", "run", str(program), "--port", sim.port, "--json")
+    assert refused.returncode == 1
+    assert json.loads(refused.stdout)["outcome"] == "settings_mismatch"
+    accepted = run_cli("program", "run", str(program), "--port", sim.port, "--json", "--accept-settings")
+    assert accepted.returncode == 0, accepted.stderr
+    assert json.loads(accepted.stdout)["outcome"] == "completed"
+
+
+def test_unreachable_port_exit_code(tmp_path: Path) -> None:
+    program = tmp_path / "small.nc"
+    program.write_text("G21 G90\nG1 X2 F300\n")
+    done = run_cli("program", "run", str(program), "--port", str(tmp_path / "ttyNone"), "--json")
+    assert done.returncode == 3
+    result = json.loads(done.stdout)
+    assert result["outcome"] == "not_connected"
