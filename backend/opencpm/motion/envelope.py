@@ -207,26 +207,39 @@ def check(
     warnings = list(toolpath.warnings) + _limit_warnings(profile, side, limits)
     details: list[LimitViolation] = []
 
-    start: Point = (0.0, 0.0)  # programs start at the workpiece zero
-    xs, ys = [start[0]], [start[1]]
-    speed_caps = _speed_caps(profile, limits, max_feed)
+    # Bounds of everything reached so far, starting at the workpiece zero where programs start.
+    x_min = x_max = y_min = y_max = 0.0
+    previous_end: Point = (0.0, 0.0)
+    inner_x_min, inner_x_max = box.x_min - TOLERANCE_MM, box.x_max + TOLERANCE_MM
+    inner_y_min, inner_y_max = box.y_min - TOLERANCE_MM, box.y_max + TOLERANCE_MM
+    speed = _SpeedCheck(profile, limits, max_feed)
     for move in toolpath.moves:
-        points = move_points(move)
-        xs.extend(p[0] for p in points)
-        ys.extend(p[1] for p in points)
         if isinstance(move, (Dwell, Pause)):
-            continue  # they stay where the previous move ended
-        # A move's start is the previous move's end (or the workpiece zero): already judged.
-        reached_points = points[1:]
-        for direction in directions:
-            reached = _reach(reached_points, direction)
-            if reached > direction.mm + TOLERANCE_MM:
-                violation = _violation(move, direction, reached, profile)
-                details.append(violation)
-                violations.append(_describe(move, violation))
-        violations.extend(_feed_violations(move, profile, speed_caps))
+            reached: list[Point] = [move.at]
+        else:
+            # A move's start is normally the previous end, already judged; a toolpath built by
+            # hand may jump, so a different start is judged too.
+            reached = [move.end, *_arc_extremes(move)] if isinstance(move, Arc) else [move.end]
+            if move.start != previous_end:
+                reached.append(move.start)
+            previous_end = move.end
+        outside = False
+        for x, y in reached:
+            x_min, x_max = min(x_min, x), max(x_max, x)
+            y_min, y_max = min(y_min, y), max(y_max, y)
+            if not (inner_x_min <= x <= inner_x_max and inner_y_min <= y <= inner_y_max):
+                outside = True
+        if outside:  # rare: only then find which directions, and by how much
+            for direction in directions:
+                extreme = _reach(reached, direction)
+                if extreme > direction.mm + TOLERANCE_MM:
+                    violation = _violation(move, direction, extreme, profile)
+                    details.append(violation)
+                    violations.append(_describe(move, violation))
+        if isinstance(move, (Linear, Arc)):
+            violations.extend(speed.violations(move))
 
-    program_extent = Box(x_min=min(xs), x_max=max(xs), y_min=min(ys), y_max=max(ys))
+    program_extent = Box(x_min=x_min, x_max=x_max, y_min=y_min, y_max=y_max)
     return CheckResult(
         violations=sorted(violations, key=lambda d: d.line),
         warnings=sorted(warnings, key=lambda d: d.line),
@@ -347,21 +360,39 @@ class _SpeedCap:
     applies_to_rapids: bool
 
 
-def _speed_caps(
-    profile: DeviceProfile, limits: PatientLimits | None, max_feed: float | None
-) -> list[_SpeedCap]:
-    caps = [_SpeedCap(profile.max_rate(), "the machine's max rate", applies_to_rapids=False)]
-    if limits is not None and limits.max_feed is not None:
-        caps.append(_SpeedCap(limits.max_feed, "the patient's max feed", applies_to_rapids=True))
-    if max_feed is not None:
-        caps.append(_SpeedCap(max_feed, "the max feed", applies_to_rapids=True))
-    return caps
+class _SpeedCheck:
+    """Feed and rapid-speed violations, with a fast path for the common case (within caps)."""
 
+    def __init__(self, profile: DeviceProfile, limits: PatientLimits | None, max_feed: float | None):
+        self.profile = profile
+        self.caps = [_SpeedCap(profile.max_rate(), "the machine's max rate", applies_to_rapids=False)]
+        if limits is not None and limits.max_feed is not None:
+            self.caps.append(_SpeedCap(limits.max_feed, "the patient's max feed", applies_to_rapids=True))
+        if max_feed is not None:
+            self.caps.append(_SpeedCap(max_feed, "the max feed", applies_to_rapids=True))
+        self.feed_cap = min(c.feed for c in self.caps) + TOLERANCE_FEED
+        self.rapid_caps = [c for c in self.caps if c.applies_to_rapids]
 
-def _feed_violations(move: Move, profile: DeviceProfile, caps: list[_SpeedCap]) -> list[Diagnostic]:
-    if isinstance(move, Linear) and move.rapid:
-        speed = _rapid_speed(move, profile)
-        over = [c for c in caps if c.applies_to_rapids and speed > c.feed + TOLERANCE_FEED]
+    def violations(self, move: Linear | Arc) -> list[Diagnostic]:
+        feed = move.feed
+        if feed is None:
+            return self._rapid(move) if self.rapid_caps else []  # type: ignore[arg-type]
+        if feed <= self.feed_cap:
+            return []
+        cap = min((c for c in self.caps if feed > c.feed + TOLERANCE_FEED), key=lambda c: c.feed)
+        note = "" if cap.applies_to_rapids else " (GRBL would silently run it slower)"
+        return [
+            Diagnostic(
+                move.line,
+                f"line {move.line}: feed F{format_number(feed)} is above {cap.source} of "
+                f"{format_number(cap.feed)} mm/min{note}",
+                "feed_limit",
+            )
+        ]
+
+    def _rapid(self, move: Linear) -> list[Diagnostic]:
+        speed = _rapid_speed(move, self.profile)
+        over = [c for c in self.rapid_caps if speed > c.feed + TOLERANCE_FEED]
         if not over:
             return []
         cap = min(over, key=lambda c: c.feed)
@@ -373,20 +404,6 @@ def _feed_violations(move: Move, profile: DeviceProfile, caps: list[_SpeedCap]) 
                 "feed_limit",
             )
         ]
-    feed = move.feed  # type: ignore[union-attr]  # Linear with a feed, or Arc
-    over = [c for c in caps if feed > c.feed + TOLERANCE_FEED]
-    if not over:
-        return []
-    cap = min(over, key=lambda c: c.feed)
-    note = " (GRBL would silently run it slower)" if not cap.applies_to_rapids else ""
-    return [
-        Diagnostic(
-            move.line,
-            f"line {move.line}: feed F{format_number(feed)} is above {cap.source} of "
-            f"{format_number(cap.feed)} mm/min{note}",
-            "feed_limit",
-        )
-    ]
 
 
 def _rapid_speed(move: Linear, profile: DeviceProfile) -> float:

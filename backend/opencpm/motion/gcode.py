@@ -26,6 +26,7 @@ lines, and the rest of the line (e.g. the G1 and F of `G01 Z-3 F100`) still coun
 
 from __future__ import annotations
 
+import functools
 import math
 import re
 from dataclasses import dataclass, field
@@ -50,8 +51,6 @@ ARC_RADIUS_ERROR_MAX_MM = 0.5
 # was parsed and checked in; the machine must also be at the workpiece zero (X0 Y0).
 STATE_PREAMBLE = "G17G21G90G94"
 
-_NUMBER = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)\Z")
-_NUMBER_CHARS = frozenset("0123456789.+-")
 _VALUE_LETTERS = frozenset("FXYIJRPN")
 
 
@@ -74,7 +73,7 @@ class _LineError(Exception):
         self.message = message
 
 
-@dataclass(slots=True)
+@dataclass(frozen=True, slots=True)
 class _Word:
     letter: str
     text: str  # the number as written, e.g. "-100", "00", ".5"
@@ -179,10 +178,12 @@ def parse_program(text: str) -> Toolpath:
     after_end_warned = False
     for number, raw in enumerate(_source_lines(text), start=1):
         try:
-            cleaned, words, had_z = _clean_and_split(number, raw, toolpath.warnings)
-            if had_z:
+            lexed = _lex(raw)
+            if lexed.open_comment or lexed.block_delete or lexed.delimiter:
+                toolpath.warnings.extend(_reader_warnings(number, lexed))
+            if lexed.had_z:
                 z_lines.append(number)
-            if not cleaned:
+            if not lexed.cleaned:
                 continue
             if state.ended_on is not None and not after_end_warned:
                 after_end_warned = True
@@ -194,11 +195,11 @@ def parse_program(text: str) -> Toolpath:
                         "after_end",
                     )
                 )
-            moves = _execute(number, words, state)
+            moves = _execute(number, lexed.words, state)
         except _LineError as problem:
             toolpath.errors.append(Diagnostic(number, f"line {number}: {problem.message}", problem.code))
             continue
-        toolpath.lines.append(cleaned)
+        toolpath.lines.append(lexed.cleaned)
         toolpath.line_numbers.append(number)
         toolpath.moves.extend(moves)
     if z_lines:
@@ -225,39 +226,82 @@ def _source_lines(text: str) -> list[str]:
     return lines
 
 
+# GRBL's reader drops every character up to the space (whitespace and control characters) and
+# upper-cases a-z only; one translate() does both.
+_READER_TABLE = {code: None for code in range(33)} | {
+    code: code - 32 for code in range(ord("a"), ord("z") + 1)
+}
+# Scanning left to right, whichever comes first wins: a '(' comment runs to ')' (a ';' inside
+# it is part of it) or to the line end; a ';' comment runs to the line end.
+_COMMENT = re.compile(r"\([^)]*(\)|$)|;.*")
+
+
 def _strip(raw: str) -> tuple[str, bool]:
     """Remove comments and whitespace, upper-case, as GRBL's serial reader does.
 
     Returns the code part and whether a '(' comment was left open (GRBL ends it at the line
     end). Only a-z are upper-cased, as in GRBL: any other character stays what it is."""
-    out: list[str] = []
-    in_comment = False
-    for char in raw:
-        if in_comment:
-            if char == ")":
-                in_comment = False
-            continue
-        if char <= " ":
-            continue
-        if char == "(":
-            in_comment = True
-        elif char == ";":
-            break
-        else:
-            out.append(char.upper() if "a" <= char <= "z" else char)
-    return "".join(out), in_comment
+    open_comment = False
+    if "(" in raw or ";" in raw:
+        parts: list[str] = []
+        position = 0
+        for match in _COMMENT.finditer(raw):
+            parts.append(raw[position : match.start()])
+            position = match.end()
+            if match.group(0).startswith("(") and match.group(1) != ")":
+                open_comment = True
+        parts.append(raw[position:])
+        raw = "".join(parts)
+    return raw.translate(_READER_TABLE), open_comment
 
 
-def _clean_and_split(
-    number: int, raw: str, warnings: list[Diagnostic]
-) -> tuple[str, list[_Word], bool]:
-    """The cleaned line to stream (Z words removed) and its words."""
+@dataclass(frozen=True, slots=True)
+class _Lexed:
+    """One source line after GRBL's reader: the cleaned text to stream (Z words removed), its
+    words, and what the reader noticed on the way."""
+
+    cleaned: str
+    words: tuple[_Word, ...]
+    had_z: bool = False
+    open_comment: bool = False
+    block_delete: bool = False
+    delimiter: bool = False
+
+
+# Pure function of the line's text, and programs repeat lines (cycles, strokes): cache it.
+@functools.lru_cache(maxsize=8192)
+def _lex(raw: str) -> _Lexed:
     code, open_comment = _strip(raw)
-    if open_comment:
+    block_delete = "/" in code
+    if block_delete:
+        code = code.replace("/", "")
+    if code == "%":
+        # A tape delimiter from CAM tools: GRBL rejects it (error:1), it means nothing here.
+        return _Lexed("", (), open_comment=open_comment, delimiter=True)
+    try:
+        tokens = _split_tokens(code)
+    except _LineError:
+        if len(code) > GRBL_LINE_CHARS:
+            raise _too_long(len(code)) from None
+        raise
+    had_z = "Z" in code  # numbers hold no letters, so this is a Z word
+    cleaned = "".join(letter + text for letter, text in tokens if letter != "Z") if had_z else code
+    # GRBL's first check is the buffer overflow, before it looks at any word.
+    if len(cleaned) > GRBL_LINE_CHARS:
+        raise _too_long(len(cleaned))
+    words = tuple(_to_word(letter, text) for letter, text in tokens)  # Z numbers checked too
+    if had_z:
+        words = tuple(word for word in words if word.letter != "Z")
+    return _Lexed(cleaned, words, had_z, open_comment, block_delete)
+
+
+def _reader_warnings(number: int, lexed: _Lexed) -> list[Diagnostic]:
+    warnings: list[Diagnostic] = []
+    if lexed.open_comment:
         warnings.append(
             Diagnostic(number, f"line {number}: comment '(' is not closed", "unclosed_comment")
         )
-    if "/" in code:
+    if lexed.block_delete:
         warnings.append(
             Diagnostic(
                 number,
@@ -265,28 +309,11 @@ def _clean_and_split(
                 "block_delete",
             )
         )
-        code = code.replace("/", "")
-    if code == "%":
-        # A tape delimiter from CAM tools: GRBL rejects it (error:1), it means nothing here.
+    if lexed.delimiter:
         warnings.append(
             Diagnostic(number, f"line {number}: program delimiter '%' is not sent", "percent")
         )
-        return "", [], False
-    try:
-        tokens = _split_tokens(code)
-    except _LineError:
-        if len(code) > GRBL_LINE_CHARS:
-            raise _too_long(len(code)) from None
-        raise
-    had_z = any(letter == "Z" for letter, _ in tokens)
-    kept_tokens = [(letter, text) for letter, text in tokens if letter != "Z"]
-    cleaned = "".join(letter + text for letter, text in kept_tokens)
-    # GRBL's first check is the buffer overflow, before it looks at any word.
-    if len(cleaned) > GRBL_LINE_CHARS:
-        raise _too_long(len(cleaned))
-    words = [_to_word(letter, text) for letter, text in tokens]
-    kept = [word for word in words if word.letter != "Z"]
-    return cleaned, kept, had_z
+    return warnings
 
 
 def _too_long(length: int) -> _LineError:
@@ -297,37 +324,37 @@ def _too_long(length: int) -> _LineError:
     )
 
 
+_TOKEN = re.compile(r"([A-Z])([0-9.+\-]*)|(.)")
+
+
 def _split_tokens(code: str) -> list[tuple[str, str]]:
     """(letter, number text) pairs; the number text is not validated yet."""
+    if code.startswith("$"):
+        raise _LineError(
+            "unexpected_character",
+            "GRBL system commands ($...) cannot be part of a program: "
+            "the machine is set up and unlocked from OpenCPM's controls",
+        )
     tokens: list[tuple[str, str]] = []
-    index = 0
-    while index < len(code):
-        letter = code[index]
-        if letter == "$" and index == 0:
+    for letter, text, stray in _TOKEN.findall(code):
+        if stray:
             raise _LineError(
                 "unexpected_character",
-                "GRBL system commands ($...) cannot be part of a program: "
-                "the machine is set up and unlocked from OpenCPM's controls",
+                f"unexpected character {stray!r}: every word is a letter followed by a number",
             )
-        if not ("A" <= letter <= "Z"):
-            raise _LineError(
-                "unexpected_character",
-                f"unexpected character {letter!r}: every word is a letter followed by a number",
-            )
-        end = index + 1
-        while end < len(code) and code[end] in _NUMBER_CHARS:
-            end += 1
-        tokens.append((letter, code[index + 1 : end]))
-        index = end
+        tokens.append((letter, text))
     return tokens
 
 
 def _to_word(letter: str, text: str) -> _Word:
     if not text:
         raise _LineError("bad_number", f"{letter} must be followed by a number")
-    if not _NUMBER.match(text):
-        raise _LineError("bad_number", f"{letter}{text} is not a valid number")
-    value = float(text)
+    # On the alphabet a token can hold (digits . + -), float() accepts exactly GRBL's number
+    # syntax: an optional sign, digits with at most one decimal point, at least one digit.
+    try:
+        value = float(text)
+    except ValueError:
+        raise _LineError("bad_number", f"{letter}{text} is not a valid number") from None
     if letter != "N" and abs(value) > MAX_ABS_VALUE:
         raise _LineError(
             "bad_number",
@@ -340,7 +367,7 @@ def _to_word(letter: str, text: str) -> _Word:
 # --- semantic stage --------------------------------------------------------------------------
 
 
-def _sort_words(words: list[_Word]) -> _Block:
+def _sort_words(words: tuple[_Word, ...]) -> _Block:
     block = _Block()
     seen_groups: dict[str, str] = {}
     for word in words:
@@ -407,7 +434,7 @@ def _take_m(word: _Word, block: _Block, seen_groups: dict[str, str]) -> None:
     block.stop = code
 
 
-def _execute(number: int, words: list[_Word], state: _ModalState) -> list[Move]:
+def _execute(number: int, words: tuple[_Word, ...], state: _ModalState) -> list[Move]:
     """Validate one line completely, then apply it to `state` and return its moves.
 
     Nothing in `state` changes unless the whole line is valid (as in GRBL)."""

@@ -118,7 +118,7 @@ def test_left_side_mirrors_x_only(movement: Movement, fraction: float) -> None:
         assert left_mm == right_mm
     # and back: the angle at that displacement is the prescribed one, in the same movement
     back_movement, back_degrees = movement_at(left_axis, left_mm, ankle, Side.LEFT)
-    if degrees > 0:
+    if left_mm != 0:  # at exactly 0 mm no direction is reached (tiny angles underflow to 0)
         assert back_movement is movement
     assert back_degrees == pytest.approx(degrees, abs=1e-9)
 
