@@ -4,7 +4,7 @@ Public surface (everything else is private; the machine manager, the API and the
 only this):
 
     Controller(port_url, profile, *, baud=115200, name="machine", poll_hz=10.0, reconnect=True,
-               jog_feed_cap=300.0)
+               jog_feed_cap=300.0, silence_timeout_s=3.0)
     start()                    connect in the background; keeps reconnecting with back-off
     close()                    stop the I/O thread and close the port (idempotent)
     subscribe(callback) -> unsubscribe()   callback(DeviceEvent), run on the controller's
@@ -232,6 +232,7 @@ class Controller:
         poll_hz: float = 10.0,
         reconnect: bool = True,
         jog_feed_cap: float = DEFAULT_JOG_FEED_CAP,
+        silence_timeout_s: float = SILENCE_TIMEOUT_S,
     ) -> None:
         if not 1.0 <= poll_hz <= 20.0:
             raise ValueError("poll_hz must be between 1 and 20 (GRBL: no more than 5-10 Hz)")
@@ -241,6 +242,7 @@ class Controller:
         self.reconnect = reconnect
         self.poll_interval = 1.0 / poll_hz
         self.jog_feed_cap = min(jog_feed_cap, profile.max_rate())
+        self.silence_timeout_s = silence_timeout_s
         self._transport = Transport(port_url, baud)
 
         self._lock = threading.RLock()
@@ -317,7 +319,19 @@ class Controller:
         self._thread.start()
 
     def close(self) -> None:
-        """Stop the I/O thread and release the port. Does not move the machine."""
+        """Stop the I/O thread and release the port. A machine still running or jogging is
+        held first (`!`, and 0x85 for a jog) so that nothing moves unattended; the run ends
+        with outcome `stopped`."""
+        with self._lock:
+            if self._connected:
+                try:
+                    if self._jog_active_locked():
+                        self._write_locked(p.Realtime.JOG_CANCEL)
+                    elif self._grbl_state == "Run" or (self._run is not None and not self._run.finished):
+                        self._send_hold_locked()
+                except NotConnected:
+                    pass
+                self._halt_run_locked(Outcome.STOPPED, "the controller was closed")
         self._closing.set()
         thread = self._thread
         if thread is not None and thread is not threading.current_thread():
@@ -1098,7 +1112,7 @@ class Controller:
                 self._send_poll_locked(now)
         elif now - self._poll_sent_at > 1.0 and not self._critical_alarm:
             self._send_poll_locked(now)
-        silent = now - self._last_rx > SILENCE_TIMEOUT_S and not self._critical_alarm
+        silent = now - self._last_rx > self.silence_timeout_s and not self._critical_alarm
         if silent != self._unresponsive:
             self._unresponsive = silent
             if silent:

@@ -93,3 +93,28 @@ def test_unreachable_port_exit_code(tmp_path: Path) -> None:
     assert done.returncode == 3
     result = json.loads(done.stdout)
     assert result["outcome"] == "not_connected"
+
+
+def test_opencpm_simulate_serves_a_link_an_external_sender_can_use(tmp_path: Path) -> None:
+    import os
+    import signal
+    import time
+
+    link = tmp_path / "ttyGRBL"
+    server = subprocess.Popen([*OPENCPM, "simulate", "--link", str(link), "--time-factor", "20"],
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 15
+        while not os.path.exists(link):
+            assert server.poll() is None and time.monotonic() < deadline, server.communicate()
+            time.sleep(0.05)
+        program = tmp_path / "small.nc"
+        program.write_text("G21 G90\nG1 X3 Y4 F1000\n")
+        done = run_cli("program", "run", str(program), "--port", str(link), "--json")
+        assert done.returncode == 0, done.stderr
+        assert json.loads(done.stdout)["final_position"] == {"x": 3.0, "y": 4.0}
+    finally:
+        server.send_signal(signal.SIGINT)
+        out, err = server.communicate(timeout=10)
+    assert server.returncode == 0, err
+    assert not os.path.lexists(link), "the link is removed on exit"
