@@ -140,8 +140,10 @@ def direction_limits(
         ):
             candidates: list[tuple[float, LimitSource]] = []
             if movement in pain_free:
-                candidates.append((_angle_to_mm(pain_free[movement], profile), LimitSource.PAIN_FREE))
-            candidates.append((_angle_to_mm(anatomical_cap(movement), profile), LimitSource.ANATOMICAL))
+                pain_free_mm = _angle_to_mm(pain_free[movement], profile)
+                candidates.append((pain_free_mm, LimitSource.PAIN_FREE))
+            anatomical_mm = _angle_to_mm(anatomical_cap(movement), profile)
+            candidates.append((anatomical_mm, LimitSource.ANATOMICAL))
             candidates.append((travel_mm, LimitSource.TRAVEL))
             mm, source = min(candidates, key=lambda c: c[0])  # ties keep the earlier source
             degrees = abs(angle_for_mm(mm, profile.lever_arm_mm))
@@ -201,7 +203,9 @@ def check(
     if max_feed is not None and not (math.isfinite(max_feed) and max_feed > 0):
         # A NaN cap would compare False against every feed and silently allow anything.
         violations.append(
-            Diagnostic(0, f"the max feed must be a positive number of mm/min, got {max_feed}", "invalid")
+            Diagnostic(
+                0, f"the max feed must be a positive number of mm/min, got {max_feed}", "invalid"
+            )
         )
         max_feed = None
     warnings = list(toolpath.warnings) + _limit_warnings(profile, side, limits)
@@ -363,13 +367,16 @@ class _SpeedCap:
 class _SpeedCheck:
     """Feed and rapid-speed violations, with a fast path for the common case (within caps)."""
 
-    def __init__(self, profile: DeviceProfile, limits: PatientLimits | None, max_feed: float | None):
+    def __init__(
+        self, profile: DeviceProfile, limits: PatientLimits | None, max_feed: float | None
+    ) -> None:
         self.profile = profile
-        self.caps = [_SpeedCap(profile.max_rate(), "the machine's max rate", applies_to_rapids=False)]
+        # GRBL clamps feeds to the machine's rate itself, and runs rapids at it by definition.
+        self.caps = [_SpeedCap(profile.max_rate(), "the machine's max rate", False)]
         if limits is not None and limits.max_feed is not None:
-            self.caps.append(_SpeedCap(limits.max_feed, "the patient's max feed", applies_to_rapids=True))
+            self.caps.append(_SpeedCap(limits.max_feed, "the patient's max feed", True))
         if max_feed is not None:
-            self.caps.append(_SpeedCap(max_feed, "the max feed", applies_to_rapids=True))
+            self.caps.append(_SpeedCap(max_feed, "the max feed", True))
         self.feed_cap = min(c.feed for c in self.caps) + TOLERANCE_FEED
         self.rapid_caps = [c for c in self.caps if c.applies_to_rapids]
 

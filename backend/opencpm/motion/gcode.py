@@ -156,6 +156,8 @@ _M_UNSUPPORTED: dict[int, tuple[str, str]] = {
     9: ("coolant", "coolant command M9: this machine has no coolant"),
 }
 
+_ARC_WORDS = (("R", "an arc radius"), ("I", "an arc centre offset"), ("J", "an arc centre offset"))
+
 _LETTER_UNSUPPORTED: dict[str, tuple[str, str]] = {
     "S": ("spindle", "S sets a spindle speed: this machine has no spindle"),
     "T": ("tool_change", "T selects a tool: this machine has no tool"),
@@ -197,7 +199,8 @@ def parse_program(text: str) -> Toolpath:
                 )
             moves = _execute(number, lexed.words, state)
         except _LineError as problem:
-            toolpath.errors.append(Diagnostic(number, f"line {number}: {problem.message}", problem.code))
+            message = f"line {number}: {problem.message}"
+            toolpath.errors.append(Diagnostic(number, message, problem.code))
             continue
         toolpath.lines.append(lexed.cleaned)
         toolpath.line_numbers.append(number)
@@ -383,7 +386,9 @@ def _sort_words(words: tuple[_Word, ...]) -> _Block:
             code, message = _LETTER_UNSUPPORTED[word.letter]
             raise _LineError(code, f"{word.source}: {message}")
         else:
-            raise _LineError("unknown_word", f"{word.source}: {word.letter} is not a word GRBL understands")
+            raise _LineError(
+                "unknown_word", f"{word.source}: {word.letter} is not a word GRBL understands"
+            )
     return block
 
 
@@ -395,7 +400,9 @@ def _take_g(word: _Word, block: _Block, seen_groups: dict[str, str]) -> None:
     if group is None:
         if tenths in _G_UNSUPPORTED:
             raise _LineError("unsupported_command", f"{word.source}: {_G_UNSUPPORTED[tenths]}")
-        raise _LineError("unsupported_command", f"{word.source} is not a command this machine accepts")
+        raise _LineError(
+            "unsupported_command", f"{word.source} is not a command this machine accepts"
+        )
     if group in seen_groups:
         raise _LineError(
             "modal_conflict",
@@ -423,7 +430,9 @@ def _take_m(word: _Word, block: _Block, seen_groups: dict[str, str]) -> None:
         kind, message = _M_UNSUPPORTED[code]
         raise _LineError(kind, message)
     if code not in (0, 2, 30):
-        raise _LineError("unsupported_command", f"{word.source} is not a command this machine accepts")
+        raise _LineError(
+            "unsupported_command", f"{word.source} is not a command this machine accepts"
+        )
     if "stop" in seen_groups:
         raise _LineError(
             "modal_conflict",
@@ -449,7 +458,8 @@ def _execute(number: int, words: tuple[_Word, ...], state: _ModalState) -> list[
         if n < 0 or n != int(n) or n > MAX_LINE_NUMBER:
             raise _LineError(
                 "bad_line_number",
-                f"{values['N'].source}: a line number must be a whole number from 0 to {MAX_LINE_NUMBER}",
+                f"{values['N'].source}: a line number must be a whole number "
+                f"from 0 to {MAX_LINE_NUMBER}",
             )
 
     feed = state.feed
@@ -458,7 +468,9 @@ def _execute(number: int, words: tuple[_Word, ...], state: _ModalState) -> list[
         if f < 0:
             raise _LineError("bad_feed", f"{values['F'].source}: a feed rate cannot be negative")
         if f == 0:
-            raise _LineError("bad_feed", "F0 is not a usable feed rate: give a feed in mm/min above 0")
+            raise _LineError(
+                "bad_feed", "F0 is not a usable feed rate: give a feed in mm/min above 0"
+            )
         feed = f * scale
 
     seconds: float | None = None
@@ -477,7 +489,7 @@ def _execute(number: int, words: tuple[_Word, ...], state: _ModalState) -> list[
         motion = state.motion
     is_arc = motion in (2, 3)
     if not is_arc:
-        for letter, meaning in (("R", "an arc radius"), ("I", "an arc centre offset"), ("J", "an arc centre offset")):
+        for letter, meaning in _ARC_WORDS:
             if letter in values:
                 raise _LineError(
                     "unused_word",

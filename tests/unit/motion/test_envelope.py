@@ -165,7 +165,9 @@ def test_every_stroke_beyond_a_pain_free_limit_is_reported(ankle: DeviceProfile,
     assert detail.excess_mm == pytest.approx(20 - mm(4))
 
 
-def test_letter_program_arc_crossing_a_limit_between_its_endpoints(ankle: DeviceProfile, data_dir: Path) -> None:
+def test_letter_program_arc_crossing_a_limit_between_its_endpoints(
+    ankle: DeviceProfile, data_dir: Path
+) -> None:
     toolpath = parse_program((data_dir / "letter_s.nc").read_text())
     assert check(toolpath, ankle, Side.RIGHT).ok
     limited = check(toolpath, ankle, Side.RIGHT, PatientLimits(pain_free_deg={Movement.DORSIFLEXION: 10}))
@@ -331,10 +333,8 @@ def sample_arc(arc: Arc) -> list[tuple[float, float]]:
     radius = arc.radius
     start_angle = math.atan2(arc.start[1] - cy, arc.start[0] - cx)
     sweep = arc.sweep
-    points = [
-        (cx + radius * math.cos(start_angle + sweep * k / _SAMPLES), cy + radius * math.sin(start_angle + sweep * k / _SAMPLES))
-        for k in range(_SAMPLES)
-    ]
+    angles = [start_angle + sweep * k / _SAMPLES for k in range(_SAMPLES)]
+    points = [(cx + radius * math.cos(a), cy + radius * math.sin(a)) for a in angles]
     return [*points, arc.end]
 
 
