@@ -46,7 +46,6 @@ from opencpm.motion.movements import (
     MovementError,
     MovementSpec,
     PathContext,
-    PauseStep,
     Phase,
     Routine,
     Step,
@@ -461,8 +460,7 @@ class _Writer:
 
     def movement(self, index: int, spec: MovementSpec, steps: Sequence[Step]) -> None:
         for i, step in enumerate(steps):
-            entry = _entry(index, spec.type, step.cycle, step.stroke,
-                           step.phase if not isinstance(step, PauseStep) else Phase.MOTION)  # fmt: skip
+            entry = _entry(index, spec.type, step.cycle, step.stroke, step.phase)
             if isinstance(step, LineStep):
                 leads_into_arc = i + 1 < len(steps) and isinstance(steps[i + 1], ArcStep)
                 target = self.quantise(step.to, fine=leads_into_arc)

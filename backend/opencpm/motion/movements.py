@@ -566,6 +566,7 @@ class PauseStep:
 
     cycle: int | None
     stroke: str
+    phase: Phase = Phase.MOTION
 
 
 Step = LineStep | ArcStep | HoldStep | PauseStep

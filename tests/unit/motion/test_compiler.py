@@ -13,7 +13,6 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-
 from opencpm.motion import gcode, planner
 from opencpm.motion.compiler import (
     PREAMBLE,

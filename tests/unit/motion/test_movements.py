@@ -6,13 +6,12 @@ import json
 import math
 
 import pytest
-from pydantic import ValidationError
-
 from opencpm.motion import font
 from opencpm.motion.envelope import allowed_box
 from opencpm.motion.geometry import Movement, Side, published_ankle_profile
 from opencpm.motion.movements import (
     MOVEMENT_TYPES,
+    CircleSpec,
     LettersSpec,
     MovementError,
     PathContext,
@@ -28,6 +27,7 @@ from opencpm.motion.movements import (
     steps_for,
 )
 from opencpm.motion.presets import Level, all_presets, preset_routine
+from pydantic import ValidationError
 
 
 def errors_of(data: dict[str, object]) -> str:
@@ -70,7 +70,9 @@ def test_the_published_beginner_stroke_validates() -> None:
         ({"progression": {"start_fraction": 0}}, "start_fraction"),
     ],
 )
-def test_stroke_validation_errors_name_the_problem(change: dict, expected: str) -> None:
+def test_stroke_validation_errors_name_the_problem(
+    change: dict[str, object], expected: str
+) -> None:
     assert expected in errors_of({**STROKE, **change})
 
 
@@ -237,7 +239,11 @@ def test_presets_reproduce_the_published_figures() -> None:
         (50.0, 500.0, 5),
     ]
     advanced = preset_routine(Level.ADVANCED)
-    assert [getattr(m, "feed") for m in advanced.movements] == [1500.0, 2000.0, 2000.0]
+    assert [m.feed for m in advanced.movements if isinstance(m, (StrokeSpec, CircleSpec))] == [
+        1500.0,
+        2000.0,
+        2000.0,
+    ]
     assert set(all_presets()) == {"beginner", "intermediate", "advanced"}
     # A therapist adjusts a preset by copying it with changes; the copy is validated again.
     adjusted = beginner.model_copy(update={"rest_s": 20.0})

@@ -21,7 +21,6 @@ from typing import Any
 
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-
 from opencpm.motion import planner
 from opencpm.motion.compiler import RoutineRejected, compile_and_prove
 from opencpm.motion.envelope import PatientLimits, allowed_box
@@ -34,7 +33,7 @@ from opencpm.motion.geometry import (
     default_shoulder_profile,
     published_ankle_profile,
 )
-from opencpm.motion.kinematics import angle_for_mm, anatomical_cap, movement_label
+from opencpm.motion.kinematics import anatomical_cap, angle_for_mm, movement_label
 from opencpm.motion.movements import Routine
 from opencpm.motion.toolpath import Arc
 
