@@ -37,6 +37,7 @@ from opencpm.motion.kinematics import (
     REACHABLE_LIMIT_DEG,
     anatomical_cap,
     angle_for_mm,
+    mapping_for,
     mm_for_angle,
     movement_label,
 )
@@ -129,7 +130,7 @@ def direction_limits(
     profile: DeviceProfile, side: Side, limits: PatientLimits | None = None
 ) -> list[DirectionLimit]:
     """The four directions (+X, -X, +Y, -Y) with their allowed distance and deciding limit."""
-    mapping = profile.axes.for_side(side)
+    mapping = mapping_for(profile, side)
     pain_free = limits.pain_free_deg if limits else {}
     result: list[DirectionLimit] = []
     for axis, travel in ((Axis.X, profile.travel_x), (Axis.Y, profile.travel_y)):
@@ -267,7 +268,7 @@ def check_program(
 
 def extent_degrees(box: Box, profile: DeviceProfile, side: Side) -> dict[str, float]:
     """The largest angle reached in each of the machine's four movements (>= 0), by name."""
-    mapping = profile.axes.for_side(side)
+    mapping = mapping_for(profile, side)
     lever = profile.lever_arm_mm
     return {
         mapping.x.positive.value: abs(angle_for_mm(max(box.x_max, 0.0), lever)),
@@ -434,7 +435,7 @@ def _limit_warnings(
 ) -> list[Diagnostic]:
     if limits is None:
         return []
-    produced = set(profile.axes.for_side(side).movements())
+    produced = set(mapping_for(profile, side).movements())
     warnings: list[Diagnostic] = []
     for movement, degrees in limits.pain_free_deg.items():
         if movement not in produced:

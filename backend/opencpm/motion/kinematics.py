@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import math
 
-from opencpm.motion.geometry import Axis, DeviceProfile, Movement, Side
+from opencpm.motion.geometry import Axis, AxisMapping, DeviceProfile, Movement, Side
 
 # Upper end of each published range (DOMAIN.md section 3). The elbow is not in the published
 # table; its caps are the usual clinical ones measured from the goniometric zero (elbow
@@ -75,11 +75,19 @@ def movement_label(movement: Movement) -> str:
     return movement.value.replace("_", " ")
 
 
+def mapping_for(profile: DeviceProfile, side: Side | str) -> AxisMapping:
+    """The machine's axis mapping for the treated side.
+
+    Accepts the side's text too ("left"): `AxisMapping.for_side` compares by identity, and a
+    plain string would silently be taken as the mirrored side. ValueError for anything else."""
+    return profile.axes.for_side(Side(side))
+
+
 def locate(movement: Movement, profile: DeviceProfile, side: Side) -> tuple[Axis, int]:
     """The axis and sign (+1/-1) that produce `movement` on this machine for this side.
 
     ValueError naming the movements the machine does produce if it cannot produce this one."""
-    mapping = profile.axes.for_side(side)
+    mapping = mapping_for(profile, side)
     try:
         return mapping.locate(movement)
     except KeyError:
@@ -137,7 +145,7 @@ def movement_at(
     """The movement a signed displacement of `axis` produces, and its (non-negative) angle.
 
     At exactly 0 mm the positive direction's movement is returned with 0 degrees."""
-    movements = profile.axes.for_side(side).axis(axis)
+    movements = mapping_for(profile, side).axis(axis)
     movement = movements.positive if mm >= 0 else movements.negative
     return movement, abs(angle_for_mm(mm, profile.lever_arm_mm))
 
@@ -151,15 +159,22 @@ def joint_angles(x: float, y: float, profile: DeviceProfile, side: Side) -> dict
       - one key per movement of the machine (its `Movement` value, e.g. "dorsiflexion"), each
         >= 0: the active direction of each axis carries the angle, its opposite 0.0.
     """
+    # Called for every sample of a trajectory: plain arithmetic, no model construction.
     lever = profile.lever_arm_mm
-    x_deg = angle_for_mm(x, lever)
-    y_deg = angle_for_mm(y, lever)
-    mapping = profile.axes.for_side(side)
-    angles: dict[str, float] = {"x_deg": x_deg, "y_deg": y_deg}
-    for axis_deg, movements in ((x_deg, mapping.x), (y_deg, mapping.y)):
-        angles[movements.positive.value] = max(axis_deg, 0.0)
-        angles[movements.negative.value] = max(-axis_deg, 0.0)
-    return angles
+    x_deg = math.degrees(math.atan(x / lever))
+    y_deg = math.degrees(math.atan(y / lever))
+    x_movements, y_movements = profile.axes.x, profile.axes.y
+    x_positive, x_negative = x_movements.positive.value, x_movements.negative.value
+    if Side(side) is Side.LEFT:  # a left limb mirrors X (AxisMapping.for_side)
+        x_positive, x_negative = x_negative, x_positive
+    return {
+        "x_deg": x_deg,
+        "y_deg": y_deg,
+        x_positive: max(x_deg, 0.0),
+        x_negative: max(-x_deg, 0.0),
+        y_movements.positive.value: max(y_deg, 0.0),
+        y_movements.negative.value: max(-y_deg, 0.0),
+    }
 
 
 def _check_lever_arm(lever_arm_mm: float) -> None:

@@ -63,6 +63,11 @@ def test_left_foot_mirrors_the_x_limits(ankle: DeviceProfile) -> None:
     assert box.y_max == pytest.approx(mm(29.8)) and box.y_min == -220.0
 
 
+def test_the_side_as_text_is_not_mistaken_for_the_other_side(ankle: DeviceProfile) -> None:
+    assert allowed_box(ankle, "right", None) == allowed_box(ankle, Side.RIGHT, None)  # type: ignore[arg-type]
+    assert allowed_box(ankle, "left", None) == allowed_box(ankle, Side.LEFT, None)  # type: ignore[arg-type]
+
+
 def test_pain_free_limits_narrow_the_box(ankle: DeviceProfile) -> None:
     limits = PatientLimits(
         pain_free_deg={Movement.DORSIFLEXION: 20, Movement.PLANTARFLEXION: 30, Movement.ADDUCTION: 0}

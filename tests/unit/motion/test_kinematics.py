@@ -190,3 +190,10 @@ def test_joint_angles_on_the_shoulder_machine(shoulder: DeviceProfile) -> None:
         "shoulder_flexion": 0.0,
         "shoulder_extension": 0.0,
     }
+
+
+def test_the_side_may_be_given_as_text_but_must_be_a_side(ankle: DeviceProfile) -> None:
+    assert displacement_for(Movement.ABDUCTION, 10, ankle, "left")[1] < 0  # type: ignore[arg-type]
+    assert joint_angles(-50, 0, ankle, "left")["abduction"] > 0  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="not a valid Side"):
+        displacement_for(Movement.ABDUCTION, 10, ankle, "middle")  # type: ignore[arg-type]
