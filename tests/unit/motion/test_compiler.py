@@ -458,3 +458,28 @@ def test_absurd_sizes_are_a_clear_error_not_a_crash() -> None:
         compile_routine(r, huge, Side.RIGHT)
     (diagnostic,) = info.value.diagnostics
     assert diagnostic.code == "line_too_long" and diagnostic.movement_index == 0
+
+
+def test_a_routine_too_long_for_one_program_is_a_clear_error(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    from opencpm.motion import compiler
+
+    monkeypatch.setattr(compiler, "MAX_PROGRAM_LINES", 50)
+    stroke = {"type": "stroke", "movement": "dorsiflexion", "amplitude": {"mm": 5},
+              "feed": 300, "cycles": 20}  # fmt: skip
+    with pytest.raises(CompileError) as info:
+        compile_routine(routine(stroke, stroke), ANKLE, Side.RIGHT)
+    (diagnostic,) = info.value.diagnostics
+    assert diagnostic.code == "too_long" and diagnostic.movement_index == 1
+    assert "use fewer cycles" in diagnostic.message
+
+
+def test_trace_of_the_published_program_matches_its_golden_table() -> None:
+    import json
+
+    program = proven(published_beginner_dorsiflexion())
+    assert_golden(
+        "published_beginner_dorsiflexion.trace.json",
+        "[\n" + ",\n".join(json.dumps(e) for e in program.program.trace_dicts()) + "\n]\n",
+    )
