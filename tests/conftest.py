@@ -72,7 +72,10 @@ SCHEMA_PREFIX = "opencpm_test_"
 
 
 def _schema_url(base_url: str, schema: str) -> str:
-    url = make_url(base_url).update_query_dict({"options": f"-csearch_path={schema}"})
+    # synchronous_commit=off: commits do not wait for the WAL flush. Durability across a
+    # server crash is irrelevant for throw-away test data; it makes the suite much faster.
+    options = f"-csearch_path={schema} -csynchronous_commit=off"
+    url = make_url(base_url).update_query_dict({"options": options})
     return url.render_as_string(hide_password=False)
 
 

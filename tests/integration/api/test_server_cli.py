@@ -1,0 +1,149 @@
+"""`opencpm migrate | create-user | serve` as a user runs them: real processes and databases."""
+
+from __future__ import annotations
+
+import os
+import re
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import httpx
+import pytest
+
+from opencpm.cli import main
+from opencpm.core.db import current_revision
+
+CHEAP_HASHING = {
+    "OPENCPM_ARGON2_TIME_COST": "1",
+    "OPENCPM_ARGON2_MEMORY_COST_KIB": "64",
+    "OPENCPM_ARGON2_PARALLELISM": "1",
+}
+
+
+@pytest.fixture
+def cli_env(empty_database_url: str, tmp_path: Path,
+            monkeypatch: pytest.MonkeyPatch) -> dict[str, str]:
+    for name in list(os.environ):
+        if name.startswith("OPENCPM_"):
+            monkeypatch.delenv(name)
+    env = {"OPENCPM_DATABASE_URL": empty_database_url, "OPENCPM_DATA_DIR": str(tmp_path / "data"),
+           "OPENCPM_DEVICES": "", **CHEAP_HASHING}
+    for name, value in env.items():
+        monkeypatch.setenv(name, value)
+    monkeypatch.chdir(tmp_path)  # no stray .env is read
+    return env
+
+
+def test_migrate_upgrades_and_downgrades(cli_env: dict[str, str],
+                                         capsys: pytest.CaptureFixture[str]) -> None:
+    url = cli_env["OPENCPM_DATABASE_URL"]
+    assert main(["migrate"]) == 0
+    assert current_revision(url) is not None
+    assert main(["migrate", "base", "--downgrade"]) == 0
+    assert current_revision(url) is None
+    assert "database at revision base" in capsys.readouterr().out
+
+
+def test_create_user_then_conflict(cli_env: dict[str, str],
+                                   capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["create-user", "--username", "Dr.Ruiz", "--role", "therapist",
+                 "--password", "a-long-password"]) == 0
+    assert "created therapist 'dr.ruiz'" in capsys.readouterr().out
+    assert main(["create-user", "--username", "dr.ruiz", "--role", "admin",
+                 "--password", "a-long-password"]) == 1
+    assert "username 'dr.ruiz' is taken" in capsys.readouterr().err
+
+
+def test_create_user_generates_a_password_when_asked(
+    cli_env: dict[str, str], capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert main(["create-user", "--username", "p1", "--role", "patient",
+                 "--generate-password"]) == 0
+    assert re.search(r"Password for 'p1': \S{20}", capsys.readouterr().out)
+
+
+def test_create_user_reports_bad_input_without_traceback(
+    cli_env: dict[str, str], capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert main(["create-user", "--username", "x", "--role", "admin", "--password", "short"]) == 2
+    err = capsys.readouterr().err
+    assert "invalid password" in err and "Traceback" not in err
+    with pytest.raises(SystemExit) as info:
+        main(["create-user", "--username", "x", "--role", "wizard", "--password", "long-enough"])
+    assert info.value.code == 2
+
+
+def test_bad_configuration_is_one_clear_line(
+    cli_env: dict[str, str], monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    monkeypatch.setenv("OPENCPM_ENVIRONMENT", "production")
+    assert main(["migrate"]) == 2
+    assert "OPENCPM_SECRET_KEY must be set" in capsys.readouterr().err
+
+
+def test_unreachable_database_is_reported(
+    cli_env: dict[str, str], monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    monkeypatch.setenv("OPENCPM_DATABASE_URL", "postgresql+psycopg://nobody@127.0.0.1:9/none")
+    assert main(["migrate"]) == 1
+    err = capsys.readouterr().err
+    assert "cannot use the database" in err and "Traceback" not in err
+
+
+def _free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
+
+
+@pytest.fixture
+def served(cli_env: dict[str, str], tmp_path: Path) -> Iterator[tuple[str, str]]:
+    """`opencpm serve` in a child process; yields (base URL, everything it printed so far)."""
+    port = _free_port()
+    log = tmp_path / "serve.log"
+    with log.open("w") as out:
+        process = subprocess.Popen(
+            [sys.executable, "-m", "opencpm.cli", "serve", "--port", str(port)],
+            stdout=out, stderr=subprocess.STDOUT, env={**os.environ, **cli_env},
+            cwd=tmp_path,
+        )
+    base = f"http://127.0.0.1:{port}"
+    try:
+        deadline = time.monotonic() + 30
+        while True:
+            assert process.poll() is None, log.read_text()
+            try:
+                if httpx.get(f"{base}/api/health", timeout=1).status_code == 200:
+                    break
+            except httpx.TransportError:
+                pass
+            assert time.monotonic() < deadline, log.read_text()
+            time.sleep(0.1)
+        yield base, log.read_text()
+    finally:
+        process.send_signal(signal.SIGINT)
+        try:
+            process.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            process.kill()
+            process.wait()
+
+
+def test_serve_migrates_creates_an_admin_and_serves_docs(served: tuple[str, str]) -> None:
+    base, output = served
+    match = re.search(r"Created the administrator account 'admin'\.\s+Password: (\S+)", output)
+    assert match, output
+    assert httpx.get(f"{base}/docs").status_code == 200
+    schema = httpx.get(f"{base}/openapi.json").json()
+    assert "/api/patients" in schema["paths"] and "/api/auth/login" in schema["paths"]
+    response = httpx.post(f"{base}/api/auth/login",
+                          json={"username": "admin", "password": match.group(1)})
+    assert response.status_code == 200 and response.json()["user"]["role"] == "admin"
+    assert "HttpOnly" in response.headers["set-cookie"]
