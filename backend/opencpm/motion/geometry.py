@@ -76,14 +76,14 @@ class AxisMapping(_Model):
 
     def for_side(self, side: Side) -> AxisMapping:
         """The mapping for the treated side: a left limb mirrors the X axis."""
-        if side is Side.RIGHT:
+        if Side(side) is Side.RIGHT:  # Side(...) so that the text "right" is not mirrored
             return self
         return AxisMapping(
             x=AxisMovements(positive=self.x.negative, negative=self.x.positive), y=self.y
         )
 
     def axis(self, axis: Axis) -> AxisMovements:
-        return self.x if axis is Axis.X else self.y
+        return self.x if Axis(axis) is Axis.X else self.y
 
     def locate(self, movement: Movement) -> tuple[Axis, int]:
         """The axis and sign (+1/-1) that produce `movement`; KeyError if neither does."""
