@@ -473,6 +473,26 @@ class Routine(_Spec):
     """A prescription: movements run one after the other, each starting and ending at neutral,
     with a rest between two movements. Compiled to one G-code program by `compile_routine`."""
 
+    model_config = ConfigDict(
+        extra="forbid",
+        frozen=True,
+        json_schema_extra={
+            "examples": [
+                {
+                    "name": "Beginner ankle",
+                    "rest_s": 10,
+                    "smooth": False,
+                    "movements": [
+                        {"type": "stroke", "movement": "dorsiflexion", "amplitude": {"mm": 20},
+                         "feed": 200, "cycles": 5},
+                        {"type": "circle", "radius": {"mm": 20}, "feed": 500, "cycles": 3},
+                        {"type": "letters", "text": "ANA", "reach_y": {"deg": 8}, "feed": 400},
+                    ],
+                }
+            ]
+        },
+    )  # fmt: skip
+
     schema_version: Literal[1] = Field(1, description="Version of this JSON schema.")
     name: str = Field(min_length=1, max_length=120, description="Shown to the therapist.")
     description: str = Field("", max_length=2_000, description="Free notes about the routine.")

@@ -248,3 +248,8 @@ def test_presets_reproduce_the_published_figures() -> None:
     # A therapist adjusts a preset by copying it with changes; the copy is validated again.
     adjusted = beginner.model_copy(update={"rest_s": 20.0})
     assert Routine.model_validate(adjusted.model_dump()).rest_s == 20.0
+
+
+def test_the_schema_example_is_a_valid_routine() -> None:
+    (example,) = Routine.model_json_schema()["examples"]
+    assert Routine.model_validate(example).movements[2].type == "letters"
