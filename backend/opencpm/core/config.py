@@ -110,6 +110,16 @@ class Settings(BaseSettings):
     machines_auto_connect: bool = Field(
         default=True, description="Connect every enabled machine when the server starts."
     )
+    machine_lease_timeout_s: float = Field(
+        default=0.75, gt=0, le=10,
+        description="Control lease: silence after which a running machine is held "
+                    "(three missed 250 ms heartbeats).",
+    )
+    machine_poll_hz: float = Field(default=10.0, ge=1, le=20,
+                                   description="GRBL status polling rate.")
+    machines_auto_connect: bool = Field(
+        default=True, description="Connect every enabled machine when the server starts."
+    )
     machine_poll_hz: float = Field(default=10.0, ge=1.0, le=20.0,
                                    description="GRBL status polling rate (5-10 Hz advised).")
     machine_lease_timeout_s: float = Field(
