@@ -156,6 +156,7 @@ class ProvenProgram:
     program: CompiledProgram
     toolpath: Toolpath
     check: CheckResult
+    warnings: tuple[RoutineDiagnostic, ...] = ()  # the compiler's and the check's
 
     @property
     def text(self) -> str:
@@ -168,10 +169,6 @@ class ProvenProgram:
     @property
     def trace(self) -> tuple[TraceEntry, ...]:
         return self.program.trace
-
-    @property
-    def warnings(self) -> tuple[RoutineDiagnostic, ...]:
-        return self.program.warnings
 
 
 # =========================================================================== compile
@@ -244,9 +241,10 @@ def compile_and_prove(
     cannot be compiled at all."""
     program = compile_routine(routine, profile, side, limits)
     proof = prove(program, routine, profile, side, limits, max_feed)
+    warnings = (*program.warnings, *proof.warnings)
     if proof.violations:
-        raise RoutineRejected(proof.violations, program.warnings)
-    return ProvenProgram(program, proof.toolpath, proof.check)
+        raise RoutineRejected(proof.violations, warnings)
+    return ProvenProgram(program, proof.toolpath, proof.check, warnings)
 
 
 @dataclass(frozen=True)
@@ -256,6 +254,7 @@ class Proof:
     toolpath: Toolpath
     check: CheckResult
     violations: list[RoutineDiagnostic] = field(default_factory=list)
+    warnings: list[RoutineDiagnostic] = field(default_factory=list)
 
 
 def prove(
@@ -271,7 +270,10 @@ def prove(
     toolpath = gcode.parse_program(program.text)
     result = envelope.check(toolpath, profile, side, limits, max_feed)
     annotated = [_annotate(d, program, routine) for d in result.violations]
-    return Proof(toolpath, result, annotated)
+    # The compiled text has no Z words and no custom-program quirks: the check's own warnings
+    # are about the limits (e.g. a pain-free limit for a movement this machine lacks).
+    warnings = [_annotate(d, program, routine) for d in result.warnings]
+    return Proof(toolpath, result, annotated, warnings)
 
 
 def _annotate(d: Diagnostic, program: CompiledProgram, routine: Routine) -> RoutineDiagnostic:

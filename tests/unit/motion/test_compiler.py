@@ -483,3 +483,10 @@ def test_trace_of_the_published_program_matches_its_golden_table() -> None:
         "published_beginner_dorsiflexion.trace.json",
         "[\n" + ",\n".join(json.dumps(e) for e in program.program.trace_dicts()) + "\n]\n",
     )
+
+
+def test_limit_warnings_reach_the_proven_program() -> None:
+    limits = PatientLimits(pain_free_deg={Movement.SHOULDER_FLEXION: 30.0})
+    r = routine({"type": "circle", "radius": {"mm": 10}, "feed": 300})
+    program = proven(r, limits=limits)
+    assert any("does not apply" in w.message for w in program.warnings)
