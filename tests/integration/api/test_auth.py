@@ -259,3 +259,13 @@ def test_login_records_the_audit_trail(
         event = s.scalars(select(AuditEvent).where(AuditEvent.action == "auth.login")).one()
         assert event.actor_id == user.id and event.actor_username == user.username
         assert event.ip_address == "testclient"
+
+
+def test_login_refuses_form_posts(client: TestClient, make_user: MakeUser) -> None:
+    """A cross-site HTML form can only send form encodings; login accepts JSON only."""
+    user = make_user("therapist")
+    response = client.post("/api/auth/login",
+                           content=f"username={user.username}&password={user.password}",
+                           headers={"content-type": "application/x-www-form-urlencoded"})
+    assert response.status_code == 415
+    assert client.cookies.get("opencpm_session") is None

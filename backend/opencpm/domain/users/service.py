@@ -318,7 +318,10 @@ def resolve_session(
         return None
     if not session.user.is_active:
         return None
-    if touch:
+    # Restart the idle clock, but write at most every tenth of the idle timeout (capped at a
+    # minute): a busy page would otherwise turn every read into a database write.
+    if touch and now - session.last_seen_at >= min(policy.idle_timeout / 10,
+                                                   timedelta(minutes=1)):
         session.last_seen_at = now
     return session
 
