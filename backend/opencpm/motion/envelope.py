@@ -44,6 +44,8 @@ from opencpm.motion.kinematics import (
 from opencpm.motion.toolpath import Arc, Diagnostic, Dwell, Linear, Move, Pause, Point, Toolpath
 
 TOLERANCE_MM = 1e-6
+# Arc endpoints closer than this may coincide in GRBL's 32-bit floats (ulp ~3e-5 mm at 300 mm).
+FULL_CIRCLE_DOUBT_MM = 1e-4
 TOLERANCE_FEED = 1e-6
 
 Degrees = Annotated[float, Field(ge=0, allow_inf_nan=False)]
@@ -293,6 +295,11 @@ def _arc_extremes(arc: Arc) -> list[Point]:
     radius = arc.radius
     start_angle = math.atan2(arc.start[1] - cy, arc.start[0] - cx)
     sweep = arc.sweep
+    chord = math.hypot(arc.end[0] - arc.start[0], arc.end[1] - arc.start[1])
+    if 0 < chord < FULL_CIRCLE_DOUBT_MM:
+        # GRBL works in 32-bit floats: start and end this close may round to the same point
+        # there and the "sliver" runs as a full circle. Be conservative: bound the full circle.
+        sweep = math.copysign(2 * math.pi, sweep)
     points: list[Point] = []
     for quarter in range(4):
         angle = quarter * math.pi / 2

@@ -29,11 +29,13 @@ from __future__ import annotations
 import functools
 import math
 import re
+import struct
 from dataclasses import dataclass, field
 
 from opencpm.motion.toolpath import Arc, Diagnostic, Dwell, Linear, Move, Pause, Point, Toolpath
 
 MM_PER_INCH = 25.4
+_FLOAT32 = struct.Struct("<f")
 # GRBL's LINE_BUFFER_SIZE is 80 including the terminating zero.
 GRBL_LINE_CHARS = 79
 MAX_LINE_NUMBER = 9_999_999
@@ -568,13 +570,24 @@ def _arc_center(
                 "e.g. G2 X0 Y0 I10",
             )
         h_squared = 4.0 * radius * radius - dx * dx - dy * dy
-        # GRBL rejects any negative value; allow only double-precision rounding noise.
+        # GRBL rejects any negative value (error:34). It computes in 32-bit floats on the
+        # Arduino, so an arc whose radius is exactly half its chord may pass in double precision
+        # and fail on the machine: refuse it if either computation says so.
         if h_squared < -1e-12 * max(1.0, radius * radius):
             raise _LineError(
                 "arc_radius",
                 f"arc radius {values['R'].source} is too small to reach the end point: the end "
                 f"is {format_number(distance)} mm away, so the radius must be at least "
                 f"{format_number(distance / 2)} mm",
+            )
+        # GRBL computes this in 32-bit floats on the Arduino: an arc whose radius is (almost)
+        # exactly half its chord can pass in double precision and fail on the machine.
+        if _grbl_h_squared(radius, start, target) < 0:
+            raise _LineError(
+                "arc_radius",
+                f"arc radius {values['R'].source} is exactly half the distance to the end point "
+                f"({format_number(distance)} mm): GRBL's 32-bit arithmetic rounds it below and "
+                "refuses the line (error:34); give a slightly larger radius, or I/J",
             )
         h = -math.sqrt(max(h_squared, 0.0)) / distance
         if not clockwise:
@@ -604,6 +617,19 @@ def _arc_center(
             f"from the centre, the end {format_number(end_radius)} mm",
         )
     return center
+
+
+def _f32(value: float) -> float:
+    """`value` rounded to a 32-bit float, as the Arduino's `float` (and `double`) holds it."""
+    return float(_FLOAT32.unpack(_FLOAT32.pack(value))[0])
+
+
+def _grbl_h_squared(radius: float, start: Point, target: Point) -> float:
+    """gcode.c's `4.0*r*r - x*x - y*y` for an R arc, each operation rounded to float32."""
+    x = _f32(_f32(target[0]) - _f32(start[0]))
+    y = _f32(_f32(target[1]) - _f32(start[1]))
+    r = _f32(radius)
+    return _f32(_f32(_f32(_f32(4.0 * r) * r) - _f32(x * x)) - _f32(y * y))
 
 
 def _describe_lines(lines: list[int]) -> str:

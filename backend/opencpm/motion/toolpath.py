@@ -14,6 +14,9 @@ from dataclasses import dataclass, field
 
 Point = tuple[float, float]
 
+# GRBL's config.h: an arc whose angular travel is within this of zero is a full circle (radians).
+ARC_ANGULAR_TRAVEL_EPSILON = 5e-7
+
 
 @dataclass(frozen=True, slots=True)
 class Linear:
@@ -53,14 +56,15 @@ class Arc:
     @property
     def sweep(self) -> float:
         """Signed swept angle in radians: negative clockwise, positive counter-clockwise,
-        +-2*pi for a full circle (GRBL's convention for coincident start and end)."""
+        +-2*pi for a full circle. As in GRBL's mc_arc, an end within ARC_ANGULAR_TRAVEL_EPSILON
+        of the start (or short of it, against the direction) means a full turn."""
         a0 = math.atan2(self.start[1] - self.center[1], self.start[0] - self.center[0])
         a1 = math.atan2(self.end[1] - self.center[1], self.end[0] - self.center[0])
         delta = a1 - a0
         if self.clockwise:
-            if delta >= -1e-12:
+            if delta >= -ARC_ANGULAR_TRAVEL_EPSILON:
                 delta -= 2 * math.pi
-        elif delta <= 1e-12:
+        elif delta <= ARC_ANGULAR_TRAVEL_EPSILON:
             delta += 2 * math.pi
         return delta
 

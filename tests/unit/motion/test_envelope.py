@@ -133,6 +133,21 @@ def test_extent_of_a_full_circle(clockwise: bool) -> None:
     assert extent([circle]) == Box(x_min=-20, x_max=20, y_min=-15, y_max=25)
 
 
+def test_an_arc_sliver_grbl_may_run_as_a_full_circle_is_bounded_as_one() -> None:
+    # an end 1e-8 rad past the start, counter-clockwise: within GRBL's epsilon, a full turn
+    radius = 10.0
+    end = (radius * math.cos(1e-8), radius * math.sin(1e-8))
+    sliver = Arc(1, (radius, 0.0), end, (0.0, 0.0), clockwise=False, feed=100)
+    assert sliver.sweep == pytest.approx(2 * math.pi)
+    assert extent([sliver]) == Box(x_min=-10, x_max=10, y_min=-10, y_max=10)
+    # 5e-6 rad (0.05 um at this radius) is a real sliver for GRBL's epsilon, but the two points
+    # may coincide in 32-bit floats, so the envelope assumes the full circle
+    end = (radius * math.cos(5e-6), radius * math.sin(5e-6))
+    doubtful = Arc(1, (radius, 0.0), end, (0.0, 0.0), clockwise=False, feed=100)
+    assert doubtful.sweep == pytest.approx(5e-6)
+    assert extent([doubtful]) == Box(x_min=-10, x_max=10, y_min=-10, y_max=10)
+
+
 def test_extent_of_the_published_letter_program(data_dir: Path) -> None:
     toolpath = parse_program((data_dir / "letter_s.nc").read_text())
     box = extent(toolpath.moves)
@@ -328,6 +343,8 @@ def arc_programs(draw: st.DrawFn) -> str:
     else:
         end = draw(_angle)
         ex, ey = sx + i + radius * math.cos(end), sy + j + radius * math.sin(end)
+        if math.hypot(ex - sx, ey - sy) < 1e-3:
+            ex, ey = sx, sy  # a sliver this thin is a full circle for GRBL (and the envelope)
     return f"{rapid}\n{code} X{ex:.6f} Y{ey:.6f} I{i:.6f} J{j:.6f} F500"
 
 

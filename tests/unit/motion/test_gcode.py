@@ -293,6 +293,16 @@ def test_radius_error_explains_the_smallest_radius() -> None:
     assert message.endswith("the end is 10 mm away, so the radius must be at least 5 mm")
 
 
+def test_half_chord_radius_that_grbl_float32_refuses_is_refused_here_too() -> None:
+    # 4 r^2 - d^2 is +0.00083 in double precision but negative in the Arduino's 32-bit floats
+    program = "G0 X-59.856 Y63.384\nG2 X-28.002 Y-69.703 R68.423 F100"
+    line, code, message = only_error(program)
+    assert (line, code) == (2, "arc_radius")
+    assert "GRBL's 32-bit arithmetic" in message and "error:34" in message
+    assert parse_program("G0 X-59.856 Y63.384\nG2 X-28.002 Y-69.703 R68.424 F100").ok
+    assert parse_program("G2 X-100 Y0 R50 F100").ok  # exact in both: a true semicircle
+
+
 def test_line_too_long_counts_what_grbl_would_receive() -> None:
     long_code = "G1X" + "1" * 80 + "F100"
     line, code, message = only_error("G21\n" + long_code)
