@@ -1,7 +1,8 @@
 """Fixtures for the device tests: a GRBL simulator on a real pty and a small pyserial client.
 
 - `grbl_sim(**kwargs)` -> SimulatorHandle: `start_pty_simulator(**kwargs)`, stopped after the test.
-- `grbl_client(handle)` -> GrblClient: pyserial opened on `handle.port` (closed after the test).
+- `grbl_client(handle_or_path)` -> GrblClient: pyserial opened on `handle.port` (or a path),
+  closed after the test.
 - `fresh_grbl(**kwargs)` -> (handle, client) with the banner already read (0x18 sent).
 """
 
@@ -106,11 +107,11 @@ def grbl_sim() -> Iterator[Callable[..., SimulatorHandle]]:
 
 
 @pytest.fixture
-def grbl_client() -> Iterator[Callable[[SimulatorHandle], GrblClient]]:
+def grbl_client() -> Iterator[Callable[[SimulatorHandle | str], GrblClient]]:
     clients: list[GrblClient] = []
 
-    def connect(handle: SimulatorHandle) -> GrblClient:
-        client = GrblClient(handle.port)
+    def connect(handle: SimulatorHandle | str) -> GrblClient:
+        client = GrblClient(handle if isinstance(handle, str) else handle.port)
         clients.append(client)
         return client
 
@@ -121,7 +122,7 @@ def grbl_client() -> Iterator[Callable[[SimulatorHandle], GrblClient]]:
 
 @pytest.fixture
 def fresh_grbl(
-    grbl_sim: Callable[..., SimulatorHandle], grbl_client: Callable[[SimulatorHandle], GrblClient]
+    grbl_sim: Callable[..., SimulatorHandle], grbl_client: Callable[[SimulatorHandle | str], GrblClient]
 ) -> Callable[..., tuple[SimulatorHandle, GrblClient]]:
     def start(**kwargs: Any) -> tuple[SimulatorHandle, GrblClient]:
         handle = grbl_sim(**kwargs)

@@ -556,9 +556,13 @@ class GrblSimulator:
         queued = self.planner.queue(
             target, self._motion_settings(), feed=move.feed, jog=move.jog, line_number=move.line_number
         )
-        if queued and move.jog and self.state == "Idle":
-            self.state = "Jog"
-            self.planner.replan()
+        if move.jog:
+            # GRBL copies a jog's target into the parser once it is queued, even when a jog
+            # cancel synced the parser while this line waited for room (the "ghost jog").
+            self.interpreter.sync_position(move.target)
+            if queued and self.state == "Idle":
+                self.state = "Jog"
+                self.planner.replan()
 
     def _motion_settings(self) -> MotionSettings:
         s = self.settings
