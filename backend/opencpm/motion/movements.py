@@ -48,6 +48,9 @@ from opencpm.motion.toolpath import Arc, Diagnostic, Dwell, Linear, Pause, Point
 # anything the machines do; the real limits are the patient's and the machine's, checked later.
 MAX_FEED_MM_MIN = 10_000.0
 MAX_SIZE_MM = 1_000.0
+# Below these a movement is under the machines' resolution (0.04 mm per motor step).
+MIN_SIZE_MM = 0.1
+MIN_SIZE_DEG = 0.05
 MAX_CYCLES = 500
 MAX_DWELL_S = 600.0
 MAX_REST_S = 3_600.0
@@ -108,11 +111,15 @@ class Size(_Spec):
     (`mm = L * tan(deg)`), so 10 deg on the published ankle machine (L = 260 mm) is 45.845 mm."""
 
     mm: float | None = Field(
-        None, gt=0, le=MAX_SIZE_MM, allow_inf_nan=False, description="Carriage travel, mm."
+        None,
+        ge=MIN_SIZE_MM,
+        le=MAX_SIZE_MM,
+        allow_inf_nan=False,
+        description="Carriage travel, mm (at least 0.1: a motor step is 0.04 mm).",
     )
     deg: float | None = Field(
         None,
-        gt=0,
+        ge=MIN_SIZE_DEG,
         lt=kinematics.REACHABLE_LIMIT_DEG,
         allow_inf_nan=False,
         description="Joint angle reached, degrees (below 90: a linear carriage cannot do more).",
@@ -129,13 +136,6 @@ class Size(_Spec):
             return self.mm
         assert self.deg is not None
         return kinematics.mm_for_angle(self.deg, lever_arm_mm)
-
-    def scaled(self, fraction: float) -> Size:
-        """The same size times `fraction`, in the same unit (degrees scale as angles)."""
-        if self.mm is not None:
-            return Size(mm=self.mm * fraction)
-        assert self.deg is not None
-        return Size(deg=self.deg * fraction)
 
     def describe(self) -> str:
         return f"{self.mm:g} mm" if self.mm is not None else f"{self.deg:g} degrees"
@@ -623,16 +623,21 @@ class PathContext:
         except ValueError as error:
             raise MovementError.single(str(error)) from None
 
-    def displacement(self, movement: Movement, size: Size) -> tuple[Axis, float]:
-        """The axis and signed displacement (mm) of `size` in `movement`'s direction."""
+    def displacement(
+        self, movement: Movement, size: Size, fraction: float = 1.0
+    ) -> tuple[Axis, float]:
+        """The axis and signed displacement (mm) of `fraction` of `size` in `movement`'s
+        direction. A size in degrees is scaled as an angle (half of 20 degrees is 10 degrees,
+        not half of the millimetres), as a therapist means a progressive range."""
         try:
             if size.deg is not None:
-                return kinematics.displacement_for(movement, size.deg, self.profile, self.side)
+                degrees = size.deg * fraction
+                return kinematics.displacement_for(movement, degrees, self.profile, self.side)
             axis, sign = kinematics.locate(movement, self.profile, self.side)
         except ValueError as error:
             raise MovementError.single(str(error), code="axis") from None
         assert size.mm is not None
-        return axis, sign * size.mm
+        return axis, sign * size.mm * fraction
 
     def smooth(self, requested: bool | None) -> bool:
         return self.smooth_default if requested is None else requested
@@ -657,10 +662,8 @@ def _stroke_steps(spec: StrokeSpec, ctx: PathContext) -> Iterator[Step]:
     smooth = ctx.smooth(spec.smooth)
     label = kinematics.movement_label(spec.movement)
     for cycle in range(1, spec.cycles + 1):
-        amplitude = spec.amplitude
-        if spec.progression is not None:
-            amplitude = amplitude.scaled(spec.progression.fraction(cycle))
-        axis, mm = ctx.displacement(spec.movement, amplitude)
+        fraction = spec.progression.fraction(cycle) if spec.progression else 1.0
+        axis, mm = ctx.displacement(spec.movement, spec.amplitude, fraction)
         yield LineStep(_on_axis(axis, mm), spec.feed, cycle, label, smooth=smooth)
         if spec.sustain_s > 0:
             yield HoldStep(spec.sustain_s, cycle, f"hold in {label}")
@@ -679,7 +682,7 @@ def _two_way_steps(spec: TwoWayStrokeSpec, ctx: PathContext) -> Iterator[Step]:
             (second, spec.resolved_opposite_amplitude, spec.opposite_sustain_s),
         )
         for movement, size, sustain in halves:
-            axis, mm = ctx.displacement(movement, size.scaled(fraction))
+            axis, mm = ctx.displacement(movement, size, fraction)
             label = kinematics.movement_label(movement)
             yield LineStep(_on_axis(axis, mm), spec.feed, cycle, label, smooth=smooth)
             if sustain > 0:

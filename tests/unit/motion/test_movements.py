@@ -8,7 +8,7 @@ import math
 import pytest
 from opencpm.motion import font
 from opencpm.motion.envelope import allowed_box
-from opencpm.motion.geometry import Movement, Side, published_ankle_profile
+from opencpm.motion.geometry import Axis, Movement, Side, published_ankle_profile
 from opencpm.motion.movements import (
     MOVEMENT_TYPES,
     CircleSpec,
@@ -48,8 +48,9 @@ def test_the_published_beginner_stroke_validates() -> None:
 @pytest.mark.parametrize(
     ("change", "expected"),
     [
-        ({"amplitude": {"mm": 0}}, "greater than 0"),
-        ({"amplitude": {"mm": -5}}, "greater than 0"),
+        ({"amplitude": {"mm": 0}}, "greater than or equal to 0.1"),
+        ({"amplitude": {"mm": -5}}, "greater than or equal to 0.1"),
+        ({"amplitude": {"deg": 0.01}}, "greater than or equal to 0.05"),
         ({"amplitude": {"mm": 20, "deg": 4}}, 'exactly one of "mm" or "deg"'),
         ({"amplitude": {}}, 'exactly one of "mm" or "deg"'),
         ({"amplitude": 20}, "amplitude"),
@@ -157,7 +158,9 @@ def test_schema_documents_fields() -> None:
 def test_size_in_degrees_uses_the_lever_arm() -> None:
     # The published table: 50 mm <-> 10.886 degrees with L = 260.
     assert Size(deg=10.886).to_mm(260) == pytest.approx(50.0, abs=0.005)
-    assert Size(deg=10).scaled(0.5) == Size(deg=5)
+    # Progressive ranges scale degrees as angles: half of 20 degrees is 10 degrees.
+    axis, mm = _context().displacement(Movement.DORSIFLEXION, Size(deg=20), 0.5)
+    assert axis is Axis.Y and mm == pytest.approx(260 * math.tan(math.radians(10)))
 
 
 def test_progression_grows_to_full_and_stays() -> None:

@@ -158,7 +158,7 @@ def movements_within(draw: st.DrawFn, sc: Scenario) -> dict[str, Any]:
         spec = {**common, **rotation, "end_radius": {"mm": end_mm},
                 "turns": draw(st.floats(0.25, 3.0))}  # fmt: skip
         if draw(st.booleans()):
-            spec["start_radius"] = {"mm": end_mm * draw(st.floats(0.05, 0.9))}
+            spec["start_radius"] = {"mm": end_mm * draw(st.floats(0.2, 0.9))}
         return spec
     if kind == "custom":
         return {"type": "custom", "cycles": common["cycles"],
