@@ -301,10 +301,15 @@ class MachineManager:
             machine.controller = controller
             controller.start()
 
-    def disconnect(self, machine_id: int) -> None:
-        """Close the machine's port. Refused while it runs a program or jogs."""
+    def disconnect(self, machine_id: int, *, owner: str | None = None) -> None:
+        """Close the machine's port. Refused while it runs a program or jogs, and (with
+        `owner`) while someone from another login session controls it."""
         machine = self._get(machine_id)
         with machine.lock:
+            holder = machine.lease.holder
+            if owner is not None and holder is not None and holder.client.owner != owner:
+                raise NotController(f"{holder.client.username} controls {machine.config.name}: "
+                                    "take control first")
             self._require_not_busy(machine, "disconnect")
             self._close_controller(machine)
 

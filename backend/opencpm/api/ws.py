@@ -1,0 +1,276 @@
+"""`/ws/machines/{id}`: watch a machine live, and control it while holding its lease.
+
+Handshake. Authenticated by the session cookie with the Origin checked (`api.deps`); admins
+and therapists only — patient logins are refused with close code 1008, like every machine
+endpoint (decision: a machine's live stream says who is being treated right now; a patient's
+own view of their session belongs to the sessions feature, filtered to their record). An
+unknown machine id is refused with 4404, a malformed `client` tab id with 4400. The session is
+re-checked every `REVALIDATE_S` seconds: after logout or revocation the socket is closed (1008)
+and, if it was controlling, its lease lapses like any silent controller's.
+
+Tabs. `?client=<tab id>` names the browser tab (the frontend keeps a random id in
+sessionStorage, which survives a reload). A reload reconnects with the same id, so within the
+lease (750 ms without heartbeat) the tab is still the controller and the job runs on: a reload
+neither stops nor restarts anything. Without `client`, all sockets of one login session are
+one client.
+
+The protocol (messages, replies) is documented in `domain/machines/messages.py`. On join the
+full state is replayed (`snapshot`), then every event of the machine follows in order. Bad
+input of any kind gets `{"type": "error", ...}` and changes nothing; the socket stays open.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import logging
+import re
+from typing import Annotated, Any
+
+from fastapi import APIRouter, Depends, Query, WebSocket, WebSocketDisconnect, status
+from pydantic import ValidationError
+from starlette.concurrency import run_in_threadpool
+
+from opencpm.core.errors import validation_details
+from opencpm.device.errors import DeviceError
+from opencpm.device.lease import HEARTBEAT_INTERVAL_S, ClientIdentity
+from opencpm.device.manager import MachineManager, MachineUpdate
+from opencpm.domain.audit.service import Actor
+from opencpm.domain.machines import messages as m
+from opencpm.domain.machines.service import MachineAction
+from opencpm.domain.users.models import Role
+
+from .deps import Principal, principal_still_valid, websocket_auth
+from .machines import record_in_background
+
+log = logging.getLogger(__name__)
+
+router = APIRouter(tags=["machines"])
+
+StaffSocket = Annotated[Principal, Depends(websocket_auth(Role.ADMIN, Role.THERAPIST))]
+TAB_ID = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
+REVALIDATE_S = 10.0
+QUEUE_LIMIT = 2000  # events waiting for a slow client; status reports beyond it are dropped
+CLOSE_UNKNOWN_MACHINE = 4404
+CLOSE_BAD_REQUEST = 4400
+
+# Commands worth an audit record (not jogs or heartbeats: the trail records decisions).
+AUDITED = {
+    "take_control": MachineAction.CONTROL_TAKEN,
+    "release_control": MachineAction.CONTROL_RELEASED,
+    "hold": MachineAction.HOLD,
+    "resume": MachineAction.RESUME,
+    "stop": MachineAction.STOP,
+    "emergency_stop": MachineAction.EMERGENCY_STOP,
+}
+
+
+def _error(kind: str, detail: Any, message: m.ClientMessage | None = None,
+           command: str | None = None) -> dict[str, Any]:
+    reply: dict[str, Any] = {"type": "error", "error": kind, "detail": detail}
+    if message is not None:
+        reply["command"], reply["id"] = message.type, message.id
+    elif command is not None:
+        reply["command"] = command
+    return reply
+
+
+class _Connection:
+    """One accepted socket: its identity, its outgoing queue, and the command dispatcher."""
+
+    def __init__(self, websocket: WebSocket, manager: MachineManager, machine_id: int,
+                 principal: Principal, identity: ClientIdentity) -> None:
+        self.websocket = websocket
+        self.manager = manager
+        self.machine_id = machine_id
+        self.principal = principal
+        self.identity = identity
+        self.queue: asyncio.Queue[dict[str, Any]] = asyncio.Queue()
+        self.dropped = 0
+        self._send_lock = asyncio.Lock()
+
+    # -- outgoing ------------------------------------------------------------------------------
+
+    def on_update(self, update: MachineUpdate) -> None:
+        """On the event loop (the manager's bridge): queue the event for this client."""
+        if self.queue.qsize() >= QUEUE_LIMIT and update.type == "status":
+            self.dropped += 1  # a stalled client loses stale positions, never state changes
+            return
+        self.queue.put_nowait(update.as_dict())
+
+    async def send(self, payload: dict[str, Any]) -> None:
+        async with self._send_lock:
+            await self.websocket.send_json(payload)
+
+    async def pump_events(self) -> None:
+        while True:
+            await self.send(await self.queue.get())
+
+    def you(self) -> dict[str, Any]:
+        return {"user_id": self.principal.user_id, "username": self.principal.username,
+                "role": self.principal.role.value,
+                "controlling": self.manager.is_controller(self.machine_id, self.identity.key)}
+
+    async def send_snapshot(self) -> None:
+        await self.send({
+            "type": "snapshot",
+            "machine_id": self.machine_id,
+            "machine": self.manager.view(self.machine_id),
+            "you": self.you(),
+            "heartbeat_interval_s": HEARTBEAT_INTERVAL_S,
+            "lease_timeout_s": self.manager.lease_timeout_s,
+        })
+
+    # -- incoming ------------------------------------------------------------------------------
+
+    async def receive_commands(self) -> None:
+        while True:
+            frame = await self.websocket.receive()
+            if frame["type"] == "websocket.disconnect":
+                return
+            raw = frame.get("text")
+            if raw is None and frame.get("bytes") is not None:
+                try:
+                    raw = frame["bytes"].decode("utf-8")
+                except UnicodeDecodeError:
+                    await self.send(_error("invalid_json", "binary frames must be UTF-8 JSON"))
+                    continue
+            reply = await self.handle(raw or "")
+            if reply is not None:
+                await self.send(reply)
+
+    async def handle(self, raw: str) -> dict[str, Any] | None:
+        if len(raw.encode("utf-8", errors="replace")) > m.MAX_MESSAGE_BYTES:
+            return _error("message_too_large", f"messages are limited to {m.MAX_MESSAGE_BYTES} bytes")
+        try:
+            data = json.loads(raw)
+        except (json.JSONDecodeError, RecursionError):
+            return _error("invalid_json", "the message is not valid JSON")
+        if not isinstance(data, dict):
+            return _error("invalid_message", "a message is a JSON object with a \"type\"")
+        command = data.get("type")
+        try:
+            message = m.client_message.validate_python(data)
+        except ValidationError as exc:
+            kinds = {e["type"] for e in exc.errors()}
+            if kinds & {"union_tag_invalid", "union_tag_not_found"}:
+                return _error("unknown_type",
+                              f"\"type\" must be one of: {', '.join(m.MESSAGE_TYPES)}",
+                              command=command if isinstance(command, str) else None)
+            return _error("invalid_message", validation_details(exc.errors()),
+                          command=command if isinstance(command, str) else None)
+        try:
+            return await self.dispatch(message)
+        except DeviceError as error:
+            return _error(error.kind, error.message, message)
+        except Exception:  # a bug must not kill the socket (and with it the heartbeats)
+            log.exception("WebSocket command %s failed", message.type)
+            return _error("internal", "the command failed unexpectedly", message)
+
+    async def dispatch(self, message: m.ClientMessage) -> dict[str, Any] | None:
+        mid, key, manager = self.machine_id, self.identity.key, self.manager
+        result: Any = None
+        match message:
+            case m.Heartbeat():
+                # Hot path (4 Hz): no thread hop, no reply unless control was lost.
+                if manager.heartbeat(mid, key):
+                    return None
+                return _error("not_controller", "you do not control this machine "
+                              "(the lease lapsed or someone took over): take control again",
+                              message)
+            case m.TakeControl():
+                result = {"control": manager.take_control(mid, self.identity)}
+            case m.ReleaseControl():
+                manager.release_control(mid, key)
+            case m.JogStep(dx=dx, dy=dy, feed=feed):
+                result = {"jog": await run_in_threadpool(manager.jog_step, mid, key, dx, dy, feed)}
+            case m.JogStart(dx=dx, dy=dy, feed=feed):
+                await run_in_threadpool(manager.jog_start, mid, key, dx, dy, feed)
+            case m.JogRelease():
+                await run_in_threadpool(manager.jog_release, mid, key)
+            case m.Hold(reason=reason):
+                await run_in_threadpool(manager.hold, mid, key, reason or "operator hold")
+            case m.Resume():
+                await run_in_threadpool(manager.resume, mid, key)
+            case m.Stop():
+                await run_in_threadpool(manager.stop, mid, key)
+            case m.EmergencyStop():
+                await run_in_threadpool(manager.emergency_stop, mid, key)
+        self._audit(message)
+        reply: dict[str, Any] = {"type": "ack", "command": message.type, "id": message.id}
+        if result:
+            reply.update(result)
+        return reply
+
+    def _audit(self, message: m.ClientMessage) -> None:
+        action = AUDITED.get(message.type)
+        if action is None:
+            return
+        detail: dict[str, Any] = {"via": "websocket"}
+        if isinstance(message, m.Hold) and message.reason:
+            detail["reason"] = message.reason
+        actor = Actor(user_id=self.principal.user_id, username=self.principal.username,
+                      ip_address=self.websocket.client.host if self.websocket.client else None)
+        record_in_background(self.websocket.app.state.database, self.machine_id, action, actor,
+                             detail)
+
+    async def revalidate(self) -> None:
+        """Close the socket once its login session is gone (logout, revocation, expiry)."""
+        while True:
+            await asyncio.sleep(REVALIDATE_S)
+            valid = await run_in_threadpool(principal_still_valid, self.websocket, self.principal)
+            if not valid:
+                with contextlib.suppress(Exception):
+                    await self.send(_error("session_expired", "your login session ended"))
+                return
+
+
+@router.websocket("/ws/machines/{machine_id}")
+async def machine_socket(
+    websocket: WebSocket,
+    machine_id: int,
+    principal: StaffSocket,
+    client: Annotated[str | None, Query(max_length=64)] = None,
+) -> None:
+    manager: MachineManager | None = getattr(websocket.app.state, "machine_manager", None)
+    if manager is None or not manager.has(machine_id):
+        await websocket.close(code=CLOSE_UNKNOWN_MACHINE, reason="no such machine")
+        return
+    if client is not None and not TAB_ID.match(client):
+        await websocket.close(code=CLOSE_BAD_REQUEST, reason="client must match [A-Za-z0-9_-]{1,64}")
+        return
+    await websocket.accept()
+    identity = ClientIdentity(
+        key=f"{principal.session_id}:{client or '-'}",
+        owner=str(principal.session_id),
+        user_id=principal.user_id,
+        username=principal.username,
+    )
+    connection = _Connection(websocket, manager, machine_id, principal, identity)
+    # Subscribe before the snapshot, so that nothing between the two is lost (an event may
+    # arrive twice: once folded into the snapshot, once as itself; both are idempotent).
+    unsubscribe = manager.watch(machine_id, connection.on_update)
+    tasks: list[asyncio.Task[None]] = []
+    try:
+        await connection.send_snapshot()
+        tasks = [asyncio.create_task(connection.pump_events()),
+                 asyncio.create_task(connection.receive_commands()),
+                 asyncio.create_task(connection.revalidate())]
+        done, _pending = await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
+        for task in done:
+            error = task.exception()
+            if error is not None and not isinstance(error, WebSocketDisconnect):
+                log.warning("machine socket ended: %r", error)
+        if tasks[2] in done:  # the session ended
+            with contextlib.suppress(Exception):
+                await websocket.close(code=status.WS_1008_POLICY_VIOLATION, reason="session ended")
+    except WebSocketDisconnect:
+        pass
+    finally:
+        unsubscribe()
+        for task in tasks:
+            task.cancel()
+        for task in tasks:
+            with contextlib.suppress(BaseException):
+                await task

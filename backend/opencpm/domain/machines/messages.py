@@ -1,0 +1,102 @@
+"""The WebSocket protocol of `/ws/machines/{id}`: what a client may send, validated as one
+pydantic discriminated union on `"type"`.
+
+Client -> server (JSON objects; an optional `id` is echoed in the answer):
+    {"type": "take_control"}            become the controller (an explicit take-over)
+    {"type": "release_control"}
+    {"type": "heartbeat"}               the controller, every 250 ms (lease: 750 ms)
+    {"type": "jog_step", "dx": 5, "dy": 0, "feed": 300}        mm, mm/min (capped, clamped)
+    {"type": "jog_start", "dx": 1, "dy": 0, "feed": 300}       direction; hold-to-run
+    {"type": "jog_release"}
+    {"type": "hold", "reason": "patient discomfort"} ; {"type": "resume"}
+    {"type": "stop"} ; {"type": "emergency_stop"}
+
+Server -> client: `snapshot` on join (the full state, replayed), then every machine event
+(`status` with `position` mm and `angles` deg at the polling rate, `state_changed`, `progress`,
+`alarm`, `error`, `message`, `program_finished`, `control`, `control_lapsed`, ...), and for each
+command an `ack` or an `error` ({"type": "error", "error": kind, "detail": ..., "command"}).
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, StringConstraints, TypeAdapter
+
+from opencpm.core.validation import SingleLine
+
+MAX_MESSAGE_BYTES = 4096
+
+RequestId = Annotated[str, StringConstraints(max_length=64), SingleLine] | Annotated[
+    int, Field(strict=True, ge=0, le=2**53)
+]
+# Strict numbers: "5" or true is a client bug, not a distance. Bounds keep nonsense out early;
+# the controller still clamps every target to the allowed box and caps the feed.
+Distance = Annotated[float, Field(strict=True, allow_inf_nan=False, ge=-1000.0, le=1000.0)]
+Feed = Annotated[float, Field(strict=True, allow_inf_nan=False, gt=0.0, le=100_000.0)]
+
+
+class _Message(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    id: RequestId | None = None
+
+
+class TakeControl(_Message):
+    type: Literal["take_control"]
+
+
+class ReleaseControl(_Message):
+    type: Literal["release_control"]
+
+
+class Heartbeat(_Message):
+    type: Literal["heartbeat"]
+
+
+class JogStep(_Message):
+    type: Literal["jog_step"]
+    dx: Distance = 0.0
+    dy: Distance = 0.0
+    feed: Feed
+
+
+class JogStart(_Message):
+    type: Literal["jog_start"]
+    dx: Distance = Field(description="direction, x component (normalised by the server)")
+    dy: Distance = Field(description="direction, y component")
+    feed: Feed
+
+
+class JogRelease(_Message):
+    type: Literal["jog_release"]
+
+
+class Hold(_Message):
+    type: Literal["hold"]
+    reason: Annotated[str, StringConstraints(strip_whitespace=True, max_length=200), SingleLine] | None = None
+
+
+class Resume(_Message):
+    type: Literal["resume"]
+
+
+class Stop(_Message):
+    type: Literal["stop"]
+
+
+class EmergencyStop(_Message):
+    type: Literal["emergency_stop"]
+
+
+ClientMessage = Annotated[
+    TakeControl | ReleaseControl | Heartbeat | JogStep | JogStart | JogRelease | Hold | Resume
+    | Stop | EmergencyStop,
+    Field(discriminator="type"),
+]
+client_message: TypeAdapter[ClientMessage] = TypeAdapter(ClientMessage)
+
+MESSAGE_TYPES = (
+    "take_control", "release_control", "heartbeat", "jog_step", "jog_start", "jog_release",
+    "hold", "resume", "stop", "emergency_stop",
+)

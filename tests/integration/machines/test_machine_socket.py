@@ -1,0 +1,351 @@
+"""The machine WebSocket against the real app (uvicorn), a real database and the GRBL simulator
+behind a real pseudo-terminal: replay on join, one controller, explicit take-over, reloads,
+the lease watchdog, garbage input, and who may open the socket."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from typing import Any
+
+import pytest
+from sqlalchemy import select
+from websockets.exceptions import ConnectionClosed, InvalidStatus
+
+from opencpm.domain.audit.models import AuditEvent
+from opencpm.domain.users.models import Role
+
+from machines_support import LiveServer, Staff, wait_until
+
+# A program that keeps the simulated machine busy for seconds at time factor 10: 30 strokes of
+# 40 mm at F1000 (about 2.4 s each of machine time), twice what GRBL's planner holds, so
+# lines keep being acknowledged while it runs.
+LONG_PROGRAM = ["G21", "G90", *[f"G1 Y{40 if i % 2 == 0 else 0} F1000" for i in range(30)]]
+
+
+def _start_run(server: LiveServer, machine_id: int, owner: str, lines: list[str] = LONG_PROGRAM,
+               label: str = "test program") -> None:
+    server.manager.run_program(machine_id, lines, label=label, owner=owner)
+
+
+def _take_control(sock: Any) -> dict[str, Any]:
+    reply = sock.command({"type": "take_control"})
+    assert reply["type"] == "ack", reply
+    return reply
+
+
+def test_join_replays_the_full_state(
+    staff: Callable[..., Staff], sim_machine: Callable[..., int], server: LiveServer
+) -> None:
+    machine_id = sim_machine(time_factor=10.0)
+    alice = staff(Role.THERAPIST)
+    controller = alice.socket(machine_id, client="tab-a")
+    first = controller.recv()
+    assert first["type"] == "snapshot"
+    assert first["machine"]["state"] == "idle" and first["machine"]["control"] is None
+    assert first["you"]["controlling"] is False
+    assert first["heartbeat_interval_s"] == 0.25 and first["lease_timeout_s"] == 0.75
+    _take_control(controller)
+    controller.start_heartbeats()
+    _start_run(server, machine_id, alice.owner)
+    controller.wait_for("progress", lambda m: m["lines_acked"] >= 3)
+    controller.wait_for("status", lambda m: m["state"] == "running" and m["position"]["y"] > 1.0)
+
+    bob = staff(Role.THERAPIST)
+    watcher = bob.socket(machine_id)
+    snapshot = watcher.recv()
+    assert snapshot["type"] == "snapshot" and snapshot["machine_id"] == machine_id
+    state = snapshot["machine"]
+    assert state["state"] == "running" and state["connected"] is True
+    assert state["program"]["label"] == "test program"
+    assert state["program"]["lines_total"] == len(LONG_PROGRAM)
+    assert 0 < state["program"]["fraction"] <= 1
+    assert state["control"]["username"] == alice.username
+    assert state["position"]["y"] > 0.5
+    # Angles come from the backend's kinematics (L = 260 mm): atan(y / 260), dorsiflexion.
+    import math
+
+    expected = math.degrees(math.atan(state["position"]["y"] / 260.0))
+    assert state["angles"]["dorsiflexion"] == pytest.approx(expected, abs=0.01)
+    assert state["angles"]["plantarflexion"] == 0.0
+    assert snapshot["you"] == {"user_id": bob.user_id, "username": bob.username,
+                               "role": "therapist", "controlling": False}
+    # Then status at the polling rate, with positions and angles.
+    reports = [watcher.wait_for("status", timeout=2.0) for _ in range(5)]
+    assert all(r["machine_id"] == machine_id and "dorsiflexion" in r["angles"] for r in reports)
+    assert reports[-1]["at"] - reports[0]["at"] < 1.0  # ~10 Hz
+
+
+def test_only_the_controller_commands_and_take_over_is_explicit(
+    staff: Callable[..., Staff], sim_machine: Callable[..., int], server: LiveServer
+) -> None:
+    machine_id = sim_machine(time_factor=10.0)
+    alice, bob = staff(Role.THERAPIST), staff(Role.ADMIN)
+    a = alice.socket(machine_id, client="a")
+    b = bob.socket(machine_id, client="b")
+    a.recv(), b.recv()
+
+    # Nobody controls: nobody may command.
+    reply = b.command({"type": "jog_step", "dx": 5, "dy": 0, "feed": 300})
+    assert reply["type"] == "error" and reply["error"] == "not_controller"
+
+    _take_control(a)
+    a.start_heartbeats()
+    changed = b.wait_for("control", lambda m: m["holder"] is not None)
+    assert changed["holder"]["username"] == alice.username
+
+    # The watcher's commands are refused and change nothing.
+    for message in ({"type": "jog_step", "dx": 5, "dy": 0, "feed": 300},
+                    {"type": "jog_start", "dx": 1, "dy": 0, "feed": 300},
+                    {"type": "hold"}, {"type": "resume"}, {"type": "stop"},
+                    {"type": "emergency_stop"}, {"type": "jog_release"},
+                    {"type": "release_control"}):
+        reply = b.command(message)
+        assert reply["type"] == "error" and reply["error"] == "not_controller", (message, reply)
+        assert reply["command"] == message["type"]
+    assert server.manager.view(machine_id)["state"] == "idle"
+    assert server.manager.holder(machine_id)["username"] == alice.username
+    heartbeat_reply = b.command({"type": "heartbeat"})
+    assert heartbeat_reply["error"] == "not_controller"
+
+    # The controller commands: a step jog is clamped and executed.
+    reply = a.command({"type": "jog_step", "dx": 3, "dy": 0, "feed": 300})
+    assert reply["type"] == "ack" and reply["jog"]["target"] == [3.0, 0.0]
+    a.wait_for("status", lambda m: m["position"]["x"] == pytest.approx(3.0, abs=0.01)
+               and m["state"] == "idle", timeout=5.0)
+
+    # Take-over is an explicit command; the previous controller is told and loses its rights.
+    _take_control(b)
+    notice = a.wait_for("control", lambda m: m["holder"]["username"] == bob.username
+                        if m["holder"] else False)
+    assert notice["previous"]["username"] == alice.username
+    reply = a.command({"type": "jog_step", "dx": 1, "dy": 0, "feed": 300})
+    assert reply["type"] == "error" and reply["error"] == "not_controller"
+    reply = b.command({"type": "jog_step", "dx": -3, "dy": 0, "feed": 300})
+    assert reply["type"] == "ack"
+
+    # Releasing leaves the machine to nobody.
+    assert b.command({"type": "release_control"})["type"] == "ack"
+    assert server.manager.holder(machine_id) is None
+
+    # The audit trail has the take-overs (written off the event loop, so poll briefly).
+    def actions() -> list[str]:
+        with server.app.state.database.unit_of_work() as db:
+            return list(db.scalars(select(AuditEvent.action).where(
+                AuditEvent.target_type == "machine",
+                AuditEvent.target_id == str(machine_id))).all())
+
+    wait_until(lambda: actions().count("machine.control_taken") >= 2)
+    assert "machine.control_released" in actions()
+
+
+def test_reload_does_not_stop_or_restart_the_job(
+    staff: Callable[..., Staff], sim_machine: Callable[..., int], server: LiveServer
+) -> None:
+    machine_id = sim_machine(time_factor=10.0)
+    alice = staff(Role.THERAPIST)
+    tab = alice.socket(machine_id, client="tab-1")
+    tab.recv()
+    _take_control(tab)
+    tab.start_heartbeats()
+    _start_run(server, machine_id, alice.owner)
+    progress = tab.wait_for("progress", lambda m: m["lines_acked"] >= 3)
+
+    # Reload: the socket goes away and the same tab reconnects within the lease.
+    tab.close()
+    time.sleep(0.2)
+    reloaded = alice.socket(machine_id, client="tab-1")
+    snapshot = reloaded.recv()
+    reloaded.start_heartbeats()
+    assert snapshot["you"]["controlling"] is True
+    assert snapshot["machine"]["state"] == "running"
+    assert snapshot["machine"]["program"]["lines_acked"] >= progress["lines_acked"]
+
+    # Still the same run, still going, still under the same controller: never restarted.
+    time.sleep(1.2)  # longer than the lease
+    view = server.manager.view(machine_id)
+    assert view["state"] == "running" and view["control"]["username"] == alice.username
+    assert view["last_lapse"] is None
+    later = reloaded.wait_for("progress", lambda m: m["lines_acked"] > snapshot["machine"]["program"]["lines_acked"])
+    assert later["label"] == "test program"
+    assert reloaded.command({"type": "stop"})["type"] == "ack"
+    finished = reloaded.wait_for("program_finished", timeout=10.0)
+    assert finished["outcome"] == "stopped"
+    # One run, started once: no second program_finished/start in what the tab saw.
+    assert [m for m in reloaded.received if m["type"] == "program_finished"] == [finished]
+
+
+def test_watchdog_holds_a_running_machine_when_the_controller_goes_silent(
+    staff: Callable[..., Staff], sim_machine: Callable[..., int], server: LiveServer
+) -> None:
+    machine_id = sim_machine(time_factor=10.0)
+    alice, bob = staff(Role.THERAPIST), staff(Role.THERAPIST)
+    controller = alice.socket(machine_id, client="a")
+    watcher = bob.socket(machine_id)
+    controller.recv(), watcher.recv()
+    _take_control(controller)
+    controller.start_heartbeats()
+    _start_run(server, machine_id, alice.owner)
+    watcher.wait_for("status", lambda m: m["state"] == "running")
+
+    controller.stop_heartbeats()  # the tab freezes: the socket stays open, heartbeats stop
+    silent_since = time.monotonic()
+    lapse = watcher.wait_for("control_lapsed", timeout=2.0)
+    held = watcher.wait_for("state_changed", lambda m: m["new"] == "holding", timeout=2.0)
+    elapsed = time.monotonic() - silent_since
+    assert elapsed < 1.0 + 0.25, elapsed  # within one second of the last heartbeat (+ its period)
+    assert lapse["held"] is True and lapse["state"] == "running"
+    assert lapse["holder"]["username"] == alice.username
+    assert "no heartbeat" in lapse["reason"] and held["old"] == "running"
+    assert any(m["type"] == "message" and m["text"].startswith("hold: control lease lapsed")
+               for m in watcher.received)
+    assert lapse["program"]["label"] == "test program"
+
+    # Nothing resumes by itself; nobody controls; the reason is in the replayed state.
+    time.sleep(1.0)
+    view = server.manager.view(machine_id)
+    assert view["state"] == "holding" and view["control"] is None
+    assert "lease lapsed" in view["hold_reason"]
+    assert view["last_lapse"]["reason"] == lapse["reason"]
+    late_joiner = staff(Role.THERAPIST).socket(machine_id).recv()
+    assert late_joiner["machine"]["last_lapse"]["held"] is True
+
+    # The former controller has to take control again explicitly.
+    assert controller.command({"type": "heartbeat"})["error"] == "not_controller"
+    assert controller.command({"type": "resume"})["error"] == "not_controller"
+
+    # The database has the record.
+    def recorded() -> list[AuditEvent]:
+        with server.app.state.database.unit_of_work() as db:
+            return list(db.scalars(select(AuditEvent).where(
+                AuditEvent.action == "machine.control_lapsed",
+                AuditEvent.target_id == str(machine_id))).all())
+
+    events = wait_until(recorded, timeout=3.0)
+    assert events[0].detail["held"] is True and events[0].detail["holder"]["username"] == alice.username
+    assert events[0].actor_username == "system"
+
+    # An operator takes control and resumes: the job continues.
+    _take_control(controller)
+    controller.start_heartbeats()
+    assert controller.command({"type": "resume"})["type"] == "ack"
+    watcher.wait_for("state_changed", lambda m: m["new"] == "running", timeout=3.0)
+    assert controller.command({"type": "stop"})["type"] == "ack"
+
+
+def test_closing_the_controlling_tab_mid_jog_holds_within_a_second(
+    staff: Callable[..., Staff], sim_machine: Callable[..., int], server: LiveServer
+) -> None:
+    machine_id = sim_machine(time_factor=1.0)
+    alice, bob = staff(Role.THERAPIST), staff(Role.THERAPIST)
+    controller = alice.socket(machine_id, client="a")
+    watcher = bob.socket(machine_id)
+    controller.recv(), watcher.recv()
+    _take_control(controller)
+    controller.start_heartbeats()
+    assert controller.command({"type": "jog_start", "dx": 1, "dy": 0, "feed": 300})["type"] == "ack"
+    watcher.wait_for("status", lambda m: m["state"] == "jogging" and m["position"]["x"] > 0.2)
+    controller.close()  # tab closed: no release, no heartbeat, socket gone
+    closed_at = time.monotonic()
+    lapse = watcher.wait_for("control_lapsed", timeout=2.0)
+    assert time.monotonic() - closed_at < 1.0
+    assert lapse["held"] is True and lapse["state"] == "jogging"
+    # The jog is cancelled: the machine stops and stays put.
+    stopped = watcher.wait_for("status", lambda m: m["state"] in ("idle", "holding"), timeout=2.0)
+    time.sleep(0.5)
+    assert server.manager.view(machine_id)["position"]["x"] == pytest.approx(
+        stopped["position"]["x"], abs=0.05)
+
+
+GARBAGE: list[tuple[str | bytes, str]] = [
+    ("not json", "invalid_json"),
+    ("{\"type\": ", "invalid_json"),
+    ("[1, 2, 3]", "invalid_message"),
+    ("42", "invalid_message"),
+    ("{}", "unknown_type"),
+    ("{\"type\": \"self_destruct\"}", "unknown_type"),
+    ("{\"type\": 7}", "unknown_type"),
+    ("{\"type\": \"jog_step\", \"dx\": \"5\", \"dy\": 0, \"feed\": 300}", "invalid_message"),
+    ("{\"type\": \"jog_step\", \"dx\": 5, \"dy\": 0}", "invalid_message"),
+    ("{\"type\": \"jog_step\", \"dx\": 5, \"dy\": 0, \"feed\": -1}", "invalid_message"),
+    ("{\"type\": \"jog_step\", \"dx\": 1e308, \"dy\": 0, \"feed\": 300}", "invalid_message"),
+    ("{\"type\": \"jog_step\", \"dx\": NaN, \"dy\": 0, \"feed\": 300}", "invalid_message"),
+    ("{\"type\": \"jog_start\", \"dx\": true, \"dy\": 0, \"feed\": 300}", "invalid_message"),
+    ("{\"type\": \"hold\", \"reason\": \"a\\nb\"}", "invalid_message"),
+    ("{\"type\": \"stop\", \"force\": true}", "invalid_message"),
+    ("{\"type\": \"heartbeat\", \"id\": {\"a\": 1}}", "invalid_message"),
+    ("{\"type\": \"take_control\"}" + " " * 5000, "message_too_large"),
+    (b"\xff\xfe", "invalid_json"),
+    ("[" * 10000 + "]" * 10000, "message_too_large"),
+]
+
+
+def test_garbage_gets_error_messages_and_changes_nothing(
+    staff: Callable[..., Staff], sim_machine: Callable[..., int], server: LiveServer
+) -> None:
+    machine_id = sim_machine(time_factor=10.0)
+    alice = staff(Role.THERAPIST)
+    sock = alice.socket(machine_id, client="a")
+    sock.recv()
+    _take_control(sock)  # even the controller's garbage must change nothing
+    sock.start_heartbeats()
+    before = server.manager.view(machine_id)
+    for text, kind in GARBAGE:
+        sock.raw(text)
+        reply = sock.wait_for("error", timeout=3.0)
+        assert reply["error"] == kind, (text[:60], reply)
+        assert isinstance(reply["detail"], (str, list))
+    # Zero-length or bad-direction jogs are refused by the controller with a clear message.
+    reply = sock.command({"type": "jog_start", "dx": 0, "dy": 0, "feed": 300})
+    assert reply["type"] == "error" and reply["error"] == "invalid_state"
+    reply = sock.command({"type": "resume"})
+    assert reply["type"] == "error" and "nothing to resume" in reply["detail"]
+    after = server.manager.view(machine_id)
+    assert after["state"] == before["state"] == "idle"
+    assert after["position"] == before["position"]
+    assert after["control"]["username"] == alice.username
+    # The socket still works.
+    assert sock.command({"type": "jog_step", "dx": 1, "dy": 1, "feed": 200})["type"] == "ack"
+
+
+def test_who_may_open_the_socket(
+    staff: Callable[..., Staff], sim_machine: Callable[..., int], server: LiveServer,
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    machine_id = sim_machine(time_factor=10.0)
+    from websockets.sync.client import connect
+
+    # No cookie, a bogus cookie: refused at the handshake.
+    for headers in ({}, {"Cookie": "opencpm_session=forged"}):
+        with pytest.raises(InvalidStatus) as refused:
+            connect(f"{server.ws_url}/ws/machines/{machine_id}", additional_headers=headers,
+                    open_timeout=5, legacy=True, max_queue=None)
+        assert refused.value.response.status_code == 403
+    # A patient login: refused (patients do not use machine endpoints).
+    patient = staff(Role.PATIENT)
+    with pytest.raises(InvalidStatus):
+        patient.socket(machine_id)
+    # Cross-site: a browser page on another origin cannot ride the cookie.
+    therapist = staff(Role.THERAPIST)
+    with pytest.raises(InvalidStatus):
+        therapist.socket(machine_id, Origin="https://evil.example")
+    # Unknown machine, bad tab id.
+    with pytest.raises(InvalidStatus):
+        therapist.socket(999_999)
+    with pytest.raises(InvalidStatus):
+        therapist.socket(machine_id, client="bad%20id")
+    # Admin and therapist may.
+    assert therapist.socket(machine_id).recv()["type"] == "snapshot"
+    assert staff(Role.ADMIN).socket(machine_id).recv()["type"] == "snapshot"
+    # Logging out ends the socket's authority at the next periodic check.
+    import opencpm.api.ws as ws_module
+
+    monkeypatch.setattr(ws_module, "REVALIDATE_S", 0.2)
+    sock = therapist.socket(machine_id, client="t")
+    sock.recv()
+    assert therapist.http.post("/api/auth/logout").status_code in (200, 204)
+    ended = sock.wait_for("error", timeout=3.0)
+    assert ended["error"] == "session_expired"
+    with pytest.raises(ConnectionClosed) as closed:
+        sock.wait_for("never", timeout=3.0)
+    assert closed.value.rcvd is not None and closed.value.rcvd.code == 1008
