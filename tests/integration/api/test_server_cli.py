@@ -97,6 +97,16 @@ def test_unreachable_database_is_reported(
     assert "cannot use the database" in err and "Traceback" not in err
 
 
+def test_seed_demo_is_idempotent(cli_env: dict[str, str],
+                                  capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["seed-demo", "--password", "demo-password"]) == 0
+    out = capsys.readouterr().out
+    assert "Created the administrator account 'admin'" in out
+    assert "created therapist 'therapist', patient 'patient'" in out
+    assert main(["seed-demo"]) == 0
+    assert "demo data already present" in capsys.readouterr().out
+
+
 def _free_port() -> int:
     with socket.socket() as sock:
         sock.bind(("127.0.0.1", 0))
