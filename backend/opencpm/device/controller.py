@@ -942,6 +942,8 @@ class Controller:
             return S.DOOR
         if g == "Hold":
             return S.HOLDING
+        if self._stop_hold_seq is not None or self._expected_reset in ("stop", "emergency"):
+            return S.HOLDING  # stopping: reports may still lag behind the hold/reset we sent
         if g == "Jog":
             return S.JOGGING
         if g in ("Run", "Home"):
