@@ -8,6 +8,8 @@ from collections import deque
 from collections.abc import Callable
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from opencpm.device.sim.gcode import Move
 from opencpm.device.sim.planner import MotionSettings, Planner
@@ -294,3 +296,62 @@ def test_the_startup_lines_run_after_a_reset() -> None:
     rig.sim.feed(b"\x18")
     assert rig.lines() == ["", "Grbl 1.1h ['$' for help]", ">G91:ok"]
     assert rig.answer("$N1=G99") == "error:20"
+
+
+_LINES = st.sampled_from(
+    [
+        "G1 X-5 F500", "G0 X-1 Y-1", "G2 X-2 Y0 I-1 J0 F300", "G3 X0 Y0 R-1 F300", "G91", "G90", "G4 P0.05",
+        "$J=G91 X-1 F300", "$X", "$H", "$C", "$$", "$G", "$#", "$22=1", "$22=0", "$20=1", "$10=0", "$10=3",
+        "G10 L20 P1 X0 Y0", "M0", "M2", "G20", "G21", "G99", "%", "X", "$SLP", "$RST=$", "$N0=G91",
+    ]
+)  # fmt: skip
+_REALTIME = st.sampled_from([b"?", b"!", b"~", b"\x18", b"\x84", b"\x85", b"\x90", b"\x91", b"\x94", b"\x96", b"\xff"])
+
+
+@settings(max_examples=150, deadline=None)
+@given(
+    st.lists(
+        st.one_of(
+            _LINES.map(lambda line: (line + "\n").encode()),
+            _REALTIME,
+            st.binary(max_size=40),
+            st.floats(min_value=0.0, max_value=0.5).map(lambda dt: dt),
+        ),
+        max_size=40,
+    )
+)
+def test_any_input_keeps_the_simulator_alive(steps: list[bytes | float]) -> None:
+    rig = Harness()
+    for step in steps:
+        if isinstance(step, float):
+            rig.sim.advance(step)
+        else:
+            rig.sim.feed(step)
+    rig.lines()
+    rig.sim.feed(b"\x18")
+    rig.sim.advance(0.01)
+    assert "Grbl 1.1h ['$' for help]" in rig.lines()
+    rig.sim.feed(b"?")
+    assert rig.lines()[-1].startswith("<")
+
+
+def test_dwells_are_whole_50_ms_steps() -> None:
+    rig = Harness()
+    rig.send("G4 P0.12\n")
+    assert rig.run_until(lambda sim: sim.stats.oks_sent == 1) == pytest.approx(0.15, abs=0.0011)
+
+
+def test_the_simulator_runs_as_the_motion_planner_predicts() -> None:
+    """The simulator and opencpm.motion.planner model the same GRBL planner independently;
+    on a dense program streamed with character counting they agree within 1 %."""
+    from opencpm.motion.gcode import parse_program
+    from opencpm.motion.geometry import GrblSettings
+    from opencpm.motion.planner import simulate
+
+    lines = ["G21 G90 G94", "G1 X25 Y0 F1000"]
+    lines += [f"G1 X{25 * math.cos(a):.3f} Y{25 * math.sin(a):.3f}" for a in
+              (2 * math.pi * i / 720 for i in range(1, 721))]  # fmt: skip
+    lines += ["G2 X25 Y0 I-25 J0 F800", "G4 P0.25", "G0 X0 Y0", "M2"]
+    predicted = simulate(parse_program("\n".join(lines)), GrblSettings()).duration_s
+    rig = Harness(settings={130: 300, 131: 300})
+    assert stream(rig, lines, character_counting=True, latency=0.002) == pytest.approx(predicted, rel=0.01)

@@ -50,6 +50,7 @@ OPTIONS = "V"
 RX_BUFFER_SIZE = 128
 PLANNER_BLOCKS = 15
 LINE_BUFFER_SIZE = 80
+DWELL_STEP_SECONDS = 0.050
 HELP = "[HLP:$$ $# $G $I $N $x=val $Nx=line $J=line $SLP $C $X $H ~ ! ? ctrl-x]"
 
 # GRBL's status codes used by the protocol layer
@@ -517,7 +518,9 @@ class GrblSimulator:
             elif isinstance(action, Dwell):
                 if self.state != "Check":
                     yield from self._synchronise()
-                    self.dwell_until = self.clock + action.seconds
+                    # GRBL dwells in whole 50 ms steps (delay_sec, DWELL_TIME_STEP).
+                    steps = math.ceil(round(action.seconds / DWELL_STEP_SECONDS, 9))
+                    self.dwell_until = self.clock + steps * DWELL_STEP_SECONDS
                     while self.clock < self.dwell_until - 1e-9:
                         yield
                     self.dwell_until = None
