@@ -355,3 +355,42 @@ def test_the_simulator_runs_as_the_motion_planner_predicts() -> None:
     predicted = simulate(parse_program("\n".join(lines)), GrblSettings()).duration_s
     rig = Harness(settings={130: 300, 131: 300})
     assert stream(rig, lines, character_counting=True, latency=0.002) == pytest.approx(predicted, rel=0.01)
+
+
+def test_the_safety_door_stops_and_resumes() -> None:
+    rig = Harness()
+    rig.send("G1 X-30 F1000\n")
+    rig.sim.advance(0.5)
+    rig.sim.feed(b"\x84")
+    assert rig.sim.state_text == "Door:2"  # stopping
+    rig.run_until(lambda sim: sim.state_text == "Door:0")
+    rig.send("G4 P0\n")
+    assert rig.lines() == ["ok"]  # the G1's ok; the new line waits for the resume
+    rig.sim.feed(b"~")
+    assert rig.sim.state == "Run"
+    rig.run_until(lambda sim: sim.state == "Idle")
+    assert rig.lines() == ["ok"]  # G4 P0 answers once the move has drained
+    assert rig.sim.machine_position == (-30.0, 0.0, 0.0)
+
+
+def test_restoring_defaults_resets_to_stock_grbl() -> None:
+    rig = Harness()
+    rig.send("$RST=$\n")
+    assert rig.lines() == ["[MSG:Restoring defaults]", "ok", "", "Grbl 1.1h ['$' for help]"]
+    rig.send("$$\n")
+    assert "$100=250.000" in rig.lines()
+
+
+def test_g92_g28_and_inch_reports() -> None:
+    rig = Harness()
+    rig.move_time("G0 X-10")
+    assert rig.answer("G92 X0") == "ok"
+    assert rig.sim.report_wco == (-10.0, 0.0, 0.0)
+    assert rig.answer("G28.1") == "ok"  # stores the machine position (-10, 0)
+    rig.move_time("G0 X-20")
+    assert rig.sim.machine_position == (-30.0, 0.0, 0.0)
+    rig.move_time("G28")
+    assert rig.sim.machine_position == (-10.0, 0.0, 0.0)
+    assert rig.answer("$13=1") == "ok"
+    rig.sim.feed(b"?")
+    assert rig.lines()[-1].startswith("<Idle|MPos:-0.3937,0.0000,0.0000|")
