@@ -19,7 +19,7 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 from opencpm.motion import planner
 from opencpm.motion.compiler import RoutineRejected, compile_and_prove
@@ -284,3 +284,76 @@ def test_a_stroke_past_its_limit_is_refused_with_a_readable_reason(
         assert v.movement_index == 1 and v.line > 0
         assert v.message.startswith(f"line {v.line} (movement 2: ")
         assert f"° {movement_label(movement)}" in v.message and "limit" in v.message
+
+
+# ------------------------------------------------------------------------ anything at all
+
+_GCODE_WORDS = ["G0", "G1", "G2", "G3", "G4", "G20", "G21", "G90", "G91", "M0", "M3", "Z-1",
+                "X", "Y", "I", "J", "R", "P", "F", "S", "(note)", ";x", "%", "X1e3", "Y.5"]
+
+
+def _wild_size(draw: st.DrawFn) -> dict[str, float]:
+    if draw(st.booleans()):
+        return {"mm": draw(st.floats(0.1, 1000.0))}
+    return {"deg": draw(st.floats(0.05, 89.999))}
+
+
+@st.composite
+def wild_movements(draw: st.DrawFn) -> dict[str, Any]:
+    """Movements with any valid parameters at all, most of them far outside any limit."""
+    kind = draw(st.sampled_from([
+        "stroke", "two_way_stroke", "circle", "ellipse", "square", "rectangle", "triangle",
+        "saw", "arc", "v_shape", "figure_eight", "spiral", "letters", "custom",
+    ]))  # fmt: skip
+    spec: dict[str, Any] = {"type": kind, "feed": draw(st.floats(1.0, 10_000.0)),
+                            "cycles": draw(st.integers(1, 3))}  # fmt: skip
+    sizes = {
+        "stroke": ["amplitude"], "two_way_stroke": ["amplitude", "opposite_amplitude"],
+        "circle": ["radius"], "ellipse": ["radius_x", "radius_y"], "square": ["reach"],
+        "rectangle": ["reach_x", "reach_y"], "triangle": ["reach_x", "reach_y"],
+        "saw": ["reach_along", "reach_across"], "arc": ["radius"],
+        "v_shape": ["reach_x", "reach_y"], "figure_eight": ["reach"],
+        "spiral": ["start_radius", "end_radius"], "letters": ["reach_x", "reach_y"],
+        "custom": [],
+    }[kind]  # fmt: skip
+    for name in sizes:
+        spec[name] = _wild_size(draw)
+    if kind in ("stroke", "two_way_stroke"):
+        spec["movement"] = draw(st.sampled_from([m.value for m in Movement]))
+    if kind == "letters":
+        spec["text"] = draw(st.text(alphabet="AB09 xyz", min_size=1, max_size=8))
+    if kind == "custom":
+        spec.pop("feed")
+        lines = draw(st.lists(st.lists(st.sampled_from(_GCODE_WORDS), max_size=4).map(
+            lambda words: " ".join(w + (str(len(w)) if len(w) == 1 else "") for w in words)
+        ), min_size=1, max_size=8))  # fmt: skip
+        spec["gcode"] = "\n".join(lines) or "G4 P1"
+    return spec
+
+
+@settings(max_examples=100, deadline=None)
+@given(scenarios(), st.lists(wild_movements(), min_size=1, max_size=3), st.booleans())
+def test_any_routine_gives_a_program_or_a_clear_refusal_never_a_crash(
+    sc: Scenario, movements: list[dict[str, Any]], smooth: bool
+) -> None:
+    from pydantic import ValidationError
+
+    from opencpm.motion.compiler import CompileError
+
+    try:
+        routine = Routine.model_validate({"name": "wild", "movements": movements,
+                                          "smooth": smooth})  # fmt: skip
+    except ValidationError:
+        event("refused by the schema")
+        return  # refused at the schema, with field names: the API's 422
+    try:
+        program = compile_and_prove(routine, sc.profile, sc.side, sc.limits)
+    except CompileError as refused:
+        event(type(refused).__name__)
+        assert refused.diagnostics
+        assert all(d.message and d.code for d in refused.diagnostics)
+        return
+    event("proven")
+    extent = program.check.extent
+    assert sc.box.contains(extent.x_min, extent.y_min) and sc.box.contains(extent.x_max,
+                                                                          extent.y_max)
