@@ -152,6 +152,7 @@ def install_error_handlers(app: FastAPI) -> None:
     from fastapi.exceptions import RequestValidationError
     from fastapi.responses import JSONResponse
     from pydantic import ValidationError
+    from sqlalchemy.exc import SQLAlchemyError
     from starlette.exceptions import HTTPException as StarletteHTTPException
 
     async def on_app_error(_request: Request, exc: Exception) -> JSONResponse:
@@ -196,6 +197,24 @@ def install_error_handlers(app: FastAPI) -> None:
             headers=getattr(exc, "headers", None),
         )
 
+    async def on_database_error(request: Request, exc: Exception) -> JSONResponse:
+        # Validation should catch bad input before the database does; these are the last line
+        # (a uniqueness race between two requests, a value the schema refuses, the database
+        # being unreachable). Never a 500 with a driver message.
+        from sqlalchemy.exc import DataError, IntegrityError, OperationalError
+
+        if isinstance(exc, IntegrityError):
+            status, kind, detail = 409, "conflict", "the change conflicts with existing data"
+        elif isinstance(exc, DataError):
+            status, kind, detail = 422, "validation_failed", "a value is invalid for storage"
+        elif isinstance(exc, OperationalError):
+            status, kind, detail = 503, "unavailable", "the database is unavailable"
+        else:
+            return await on_unexpected(request, exc)
+        log.warning("%s on %s %s: %s", type(exc).__name__, request.method, request.url.path,
+                    str(getattr(exc, "orig", exc)).splitlines()[0] if str(exc) else "")
+        return JSONResponse({"error": kind, "detail": detail}, status_code=status)
+
     async def on_unexpected(request: Request, exc: Exception) -> JSONResponse:
         log.exception("unhandled error on %s %s", request.method, request.url.path, exc_info=exc)
         return JSONResponse(
@@ -206,4 +225,5 @@ def install_error_handlers(app: FastAPI) -> None:
     app.add_exception_handler(RequestValidationError, on_request_validation)
     app.add_exception_handler(ValidationError, on_pydantic_validation)
     app.add_exception_handler(StarletteHTTPException, on_http_error)
+    app.add_exception_handler(SQLAlchemyError, on_database_error)
     app.add_exception_handler(Exception, on_unexpected)
