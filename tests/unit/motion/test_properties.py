@@ -21,8 +21,9 @@ from typing import Any
 
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
+from pydantic import ValidationError
 from opencpm.motion import planner
-from opencpm.motion.compiler import RoutineRejected, compile_and_prove
+from opencpm.motion.compiler import CompileError, RoutineRejected, compile_and_prove
 from opencpm.motion.envelope import PatientLimits, allowed_box
 from opencpm.motion.geometry import (
     Axis,
@@ -336,10 +337,6 @@ def wild_movements(draw: st.DrawFn) -> dict[str, Any]:
 def test_any_routine_gives_a_program_or_a_clear_refusal_never_a_crash(
     sc: Scenario, movements: list[dict[str, Any]], smooth: bool
 ) -> None:
-    from pydantic import ValidationError
-
-    from opencpm.motion.compiler import CompileError
-
     try:
         routine = Routine.model_validate({"name": "wild", "movements": movements,
                                           "smooth": smooth})  # fmt: skip
