@@ -18,10 +18,16 @@ middle of a session:
 - arcs: R-form centre computed as GRBL does (negative R = the arc longer than 180 degrees);
   I/J-form end point must lie on the circle within 0.005 mm (or 0.1 % of the radius, at most
   0.5 mm); an arc needs an X or Y word (a full circle repeats the start point: `G2 X0 Y0 I10`);
+  an R arc whose radius is exactly half its chord is checked in 32-bit floats too, as the
+  Arduino computes it, since GRBL refuses it there when rounding makes the root negative;
 - the 80-character limit is GRBL's line buffer, which holds at most 79 characters once spaces
   and comments are removed; the limit applies to the cleaned line that is actually sent.
+Stricter than GRBL, on purpose: F0 and a missing feed are errors even where GRBL would keep a
+feed from an earlier program, and `$` system commands have no place in a program. Milder: a
+lone `%` (tape delimiter from CAM tools, error:1 on GRBL) is dropped with a warning.
 There is no Z axis: Z words are removed from the streamed lines with one warning naming the
 lines, and the rest of the line (e.g. the G1 and F of `G01 Z-3 F100`) still counts.
+Messages about one line start with "line N: "; the Z warning names all its lines itself.
 """
 
 from __future__ import annotations
