@@ -21,7 +21,6 @@ from typing import Any
 
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
-from pydantic import ValidationError
 from opencpm.motion import planner
 from opencpm.motion.compiler import CompileError, RoutineRejected, compile_and_prove
 from opencpm.motion.envelope import PatientLimits, allowed_box
@@ -37,6 +36,7 @@ from opencpm.motion.geometry import (
 from opencpm.motion.kinematics import anatomical_cap, angle_for_mm, movement_label
 from opencpm.motion.movements import Routine
 from opencpm.motion.toolpath import Arc
+from pydantic import ValidationError
 
 MIN_PAIN_FREE_DEG = 3.0  # enough room for a short word of letters
 
