@@ -426,11 +426,20 @@ class MachineManager:
         return holder.as_dict()
 
     def release_control(self, machine_id: int, client_key: str) -> None:
+        """Give up control. Refused while the machine moves: a running job always has a
+        controller (hand over with the other client's take_control, or hold/stop first)."""
         machine = self._get(machine_id)
         with machine.lock:
             holder = machine.lease.holder
-            if not machine.lease.release(client_key):
+            if not machine.lease.is_holder(client_key):
                 raise NotController("you do not control this machine")
+            controller = machine.controller
+            state = controller.snapshot().state if controller is not None else S.DISCONNECTED
+            if state in MOVING_STATES:
+                raise MachineBusy(f"cannot release control while {machine.config.name} is "
+                                  f"{state.value}: hold or stop it first, or let another "
+                                  "operator take control")
+            machine.lease.release(client_key)
         assert holder is not None
         self._publish(machine, ControlChanged(machine=machine.config.name, holder=None,
                                               previous=holder.as_dict(), reason="released"))

@@ -121,10 +121,15 @@ def test_only_the_controller_commands_and_take_over_is_explicit(
     assert notice["previous"]["username"] == alice.username
     reply = a.command({"type": "jog_step", "dx": 1, "dy": 0, "feed": 300})
     assert reply["type"] == "error" and reply["error"] == "not_controller"
-    reply = b.command({"type": "jog_step", "dx": -3, "dy": 0, "feed": 300})
+    reply = b.command({"type": "jog_step", "dx": -23, "dy": 0, "feed": 300})  # ~0.5 s at x10
     assert reply["type"] == "ack"
 
-    # Releasing leaves the machine to nobody.
+    # Control cannot be dropped while the machine moves; once idle, releasing leaves it to
+    # nobody.
+    early = b.command({"type": "release_control"})
+    assert early["type"] == "error" and early["error"] == "machine_busy"
+    b.wait_for("status", lambda m: m["state"] == "idle"
+               and m["position"]["x"] == pytest.approx(-20.0, abs=0.01))
     assert b.command({"type": "release_control"})["type"] == "ack"
     assert server.manager.holder(machine_id) is None
 
