@@ -326,11 +326,6 @@ def resolve_session(
     return session
 
 
-def session_idle_deadline(session: UserSession, settings: Settings) -> datetime:
-    policy = SessionPolicy.from_settings(settings)
-    return min(session.expires_at, session.last_seen_at + policy.idle_timeout)
-
-
 def logout(db: Session, session: UserSession, *, actor: Actor) -> None:
     session.revoked_at = utcnow()
     session.revoked_reason = "logout"
@@ -353,7 +348,3 @@ def revoke_user_sessions(db: Session, user: User, *, reason: str, actor: Actor) 
     record(db, AuditAction.SESSIONS_REVOKED, actor=actor, target_type="user", target_id=user.id,
            detail={"revoked": count, "reason": reason})
     return count
-
-
-def require_credentials_error() -> Unauthorized:
-    return Unauthorized("not logged in or the session has expired")
