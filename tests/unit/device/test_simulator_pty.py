@@ -616,3 +616,14 @@ def test_stop_leaks_no_thread_and_no_descriptor(grbl_client: Connect) -> None:
         assert not os.path.lexists(handle.port)
     assert threading.active_count() == threads
     assert open_fds() == fds
+
+
+def test_link_latency_delays_what_the_controller_sends(grbl_client: Connect) -> None:
+    with open_sim_url("sim://ankle?latency_ms=100") as handle:
+        client = grbl_client(handle)
+        client.reset()
+        start = time.monotonic()
+        assert client.response("$I") == "ok"
+        assert 0.09 < time.monotonic() - start < 0.3
+    with pytest.raises(SimulatorUrlError):
+        open_sim_url("sim://ankle?latency_ms=-5")

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import contextlib
 import errno
+import logging
 import os
 import select
 import shutil
@@ -29,6 +30,7 @@ import tempfile
 import threading
 import time
 import tty
+from collections import deque
 from collections.abc import Callable, Mapping
 from types import TracebackType
 from urllib.parse import parse_qsl, urlsplit
@@ -37,6 +39,7 @@ from .machine import GrblSimulator, SimStats
 from .settings import PRESETS, SettingsError
 
 TICK_SECONDS = 0.002
+_log = logging.getLogger(__name__)
 
 
 class SimulatorUrlError(ValueError):
@@ -52,11 +55,18 @@ class SimulatorHandle:
         *,
         time_factor: float = 1.0,
         link_path: str | None = None,
+        link_latency_s: float = 0.0,
     ) -> None:
         if not (time_factor > 0):
             raise ValueError("time_factor must be positive")
+        if not (0.0 <= link_latency_s < 10.0):
+            raise ValueError("link_latency_s must be between 0 and 10 s")
         self.simulator = simulator
         self.time_factor = float(time_factor)
+        # A USB-serial adapter's delay before what the controller sends reaches the host (an
+        # FTDI chip's default latency timer is 16 ms), in machine time. 0: a perfect link.
+        self.link_latency_s = float(link_latency_s)
+        self._in_transit: deque[tuple[float, bytes]] = deque()
         self._lock = threading.RLock()
         self._private_dir: str | None = None
         if link_path is None:
@@ -68,6 +78,7 @@ class SimulatorHandle:
         self.slave_path: str | None = None
         self._power_lost = False
         self.dropped_output_bytes = 0
+        self.errors = 0  # exceptions caught in the service thread (always 0 unless a bug)
         self._stop = threading.Event()
         self._wake_r, self._wake_w = os.pipe()
         simulator.output = self._transmit
@@ -146,7 +157,15 @@ class SimulatorHandle:
         self.slave_path = None
 
     def _transmit(self, data: bytes) -> None:
-        """The simulator's UART transmit: never blocks; bytes nobody reads are dropped."""
+        """The simulator's UART transmit (after the link latency, if any)."""
+        if self.link_latency_s > 0:
+            due = time.monotonic() + self.link_latency_s / self.time_factor
+            self._in_transit.append((due, data))
+            return
+        self._deliver(data)
+
+    def _deliver(self, data: bytes) -> None:
+        """Write to the pty master: never blocks; bytes nobody reads are dropped."""
         master = self._master
         if master is None:
             self.dropped_output_bytes += len(data)
@@ -160,31 +179,46 @@ class SimulatorHandle:
     def _serve(self) -> None:
         last = time.monotonic()
         while not self._stop.is_set():
-            master = self._master
-            watched = [self._wake_r] + ([master] if master is not None else [])
             try:
-                ready, _, _ = select.select(watched, [], [], TICK_SECONDS)
-            except (OSError, ValueError):
-                ready = []  # the pty was closed under us by drop_connection()
-            now = time.monotonic()
-            with self._lock:
-                if not self._power_lost:
-                    self.simulator.advance((now - last) * self.time_factor)
-                last = now
-                if master is not None and master in ready and master == self._master:
-                    try:
-                        data = os.read(master, 4096)
-                    except BlockingIOError:
-                        data = b""
-                    except OSError as error:
-                        if error.errno not in (errno.EIO, errno.EBADF):
-                            raise
-                        data = b""
-                    if data:
-                        self.simulator.feed(data)
-            if self._wake_r in ready:
-                with contextlib.suppress(OSError):
-                    os.read(self._wake_r, 64)
+                last = self._serve_once(last)
+            except Exception:  # a simulator bug must not silently kill the machine's thread
+                _log.exception("GRBL simulator error (the simulator keeps running)")
+                self.errors += 1
+                last = time.monotonic()
+
+    def _serve_once(self, last: float) -> float:
+        """One tick: wait for input (at most TICK_SECONDS), advance the clock, feed the input."""
+        master = self._master
+        watched = [self._wake_r] + ([master] if master is not None else [])
+        timeout = TICK_SECONDS
+        if self._in_transit:
+            timeout = min(timeout, max(self._in_transit[0][0] - time.monotonic(), 0.0))
+        try:
+            ready, _, _ = select.select(watched, [], [], timeout)
+        except (OSError, ValueError):
+            ready = []  # the pty was closed under us by drop_connection()
+        now = time.monotonic()
+        with self._lock:
+            if not self._power_lost:
+                self.simulator.advance((now - last) * self.time_factor)
+            last = now
+            while self._in_transit and self._in_transit[0][0] <= now:
+                self._deliver(self._in_transit.popleft()[1])
+            if master is not None and master in ready and master == self._master:
+                try:
+                    data = os.read(master, 4096)
+                except BlockingIOError:
+                    data = b""
+                except OSError as error:
+                    if error.errno not in (errno.EIO, errno.EBADF):
+                        raise
+                    data = b""
+                if data:
+                    self.simulator.feed(data)
+        if self._wake_r in ready:
+            with contextlib.suppress(OSError):
+                os.read(self._wake_r, 64)
+        return last
 
     # -- lifecycle ---------------------------------------------------------------------------------
     def stop(self) -> None:
@@ -279,16 +313,21 @@ def start_pty_simulator(
     preset: str = "ankle",
     link_path: str | None = None,
     homing_succeeds: bool = True,
+    link_latency_s: float = 0.0,
 ) -> SimulatorHandle:
     """Start a GRBL 1.1h simulator on a fresh pty. `settings` override the preset's `$` values
-    (validated by GRBL's rules: SettingsError if one is rejected)."""
+    (validated by GRBL's rules: SettingsError if one is rejected). `link_latency_s` delays what
+    the controller sends (machine time), like a USB-serial adapter's latency timer."""
     simulator = GrblSimulator(settings, preset=preset, homing_succeeds=homing_succeeds)
-    return SimulatorHandle(simulator, time_factor=time_factor, link_path=link_path)
+    return SimulatorHandle(
+        simulator, time_factor=time_factor, link_path=link_path, link_latency_s=link_latency_s
+    )
 
 
 def open_sim_url(url: str) -> SimulatorHandle:
     """Resolve `sim://ankle`, `sim://shoulder` or `sim://stock`, with an optional query:
-    `time_factor=10`, `homing=fail`, and `$` settings by number (`sim://ankle?110=500`)."""
+    `time_factor=10`, `latency_ms=16` (link latency), `homing=fail`, and `$` settings by number
+    (`sim://ankle?110=500`)."""
     parts = urlsplit(url)
     if parts.scheme != "sim":
         raise SimulatorUrlError(f"not a simulator URL: {url!r} (expected sim://ankle or sim://shoulder)")
@@ -297,12 +336,17 @@ def open_sim_url(url: str) -> SimulatorHandle:
         raise SimulatorUrlError(f"unknown simulated machine {machine!r}; choose one of {sorted(PRESETS)}")
     time_factor = 1.0
     homing_succeeds = True
+    latency = 0.0
     settings: dict[int, float] = {}
     for key, value in parse_qsl(parts.query, keep_blank_values=True):
         try:
             if key == "time_factor":
                 time_factor = float(value)
                 if not (0 < time_factor < 1e6):
+                    raise ValueError
+            elif key == "latency_ms":
+                latency = float(value) / 1000.0
+                if not (0.0 <= latency < 10.0):
                     raise ValueError
             elif key == "homing":
                 if value not in ("ok", "fail"):
@@ -318,7 +362,11 @@ def open_sim_url(url: str) -> SimulatorHandle:
             raise SimulatorUrlError(f"bad value {value!r} for {key!r} in {url!r}") from None
     try:
         return start_pty_simulator(
-            settings, time_factor=time_factor, preset=machine, homing_succeeds=homing_succeeds
+            settings,
+            time_factor=time_factor,
+            preset=machine,
+            homing_succeeds=homing_succeeds,
+            link_latency_s=latency,
         )
     except SettingsError as error:
         raise SimulatorUrlError(f"{url!r}: {error}") from None
