@@ -246,6 +246,17 @@ def check(
         if isinstance(move, (Linear, Arc)):
             violations.extend(speed.violations(move))
 
+    if math.hypot(*previous_end) > TOLERANCE_MM and toolpath.moves:
+        # Routines return to the neutral position; the next program assumes it starts there.
+        last_line = toolpath.moves[-1].line
+        warnings.append(
+            Diagnostic(
+                last_line,
+                f"line {last_line}: the program ends at X{format_number(previous_end[0])} "
+                f"Y{format_number(previous_end[1])}, not at the workpiece zero (X0 Y0)",
+                "ends_away_from_zero",
+            )
+        )
     program_extent = Box(x_min=x_min, x_max=x_max, y_min=y_min, y_max=y_max)
     return CheckResult(
         violations=sorted(violations, key=lambda d: d.line),

@@ -82,7 +82,7 @@ def test_a_pain_free_limit_above_the_anatomical_maximum_does_not_widen_the_box(
 ) -> None:
     limits = PatientLimits(pain_free_deg={"dorsiflexion": 35})  # type: ignore[dict-item]
     assert allowed_box(ankle, Side.RIGHT, limits) == allowed_box(ankle, Side.RIGHT, None)
-    result = check_program("G1 Y10 F100", ankle, Side.RIGHT, limits)
+    result = check_program("G1 Y10 F100\nG1 Y0", ankle, Side.RIGHT, limits)
     assert result.ok
     assert [w.code for w in result.warnings] == ["limit_above_anatomical"]
     assert "anatomical maximum of 29.8°" in result.warnings[0].message
@@ -288,6 +288,15 @@ def test_limits_for_movements_the_machine_lacks_are_warned_about(ankle: DevicePr
     assert result.warnings[0].message == (
         "the pain-free limit for shoulder flexion does not apply: "
         "the ankle machine does not produce that movement"
+    )
+
+
+def test_a_program_that_does_not_return_to_zero_is_warned_about(ankle: DeviceProfile) -> None:
+    result = check_program("G1 X10 Y-5.5 F100\nG4 P1\n", ankle, Side.RIGHT)
+    assert result.ok
+    assert [(w.line, w.code) for w in result.warnings] == [(2, "ends_away_from_zero")]
+    assert result.warnings[0].message == (
+        "line 2: the program ends at X10 Y-5.5, not at the workpiece zero (X0 Y0)"
     )
 
 
