@@ -136,6 +136,22 @@ def _ensure_admin(settings: Settings) -> None:
               "(password from OPENCPM_ADMIN_PASSWORD)")
 
 
+def _ensure_default_machines(settings: Settings) -> None:
+    """A fresh install gets OPENCPM_DEVICES (default: the simulated ankle, sim://ankle), so
+    everything works without hardware; nothing happens once any machine exists."""
+    from opencpm.core.db import Database
+    from opencpm.domain.machines.service import ensure_default_machines
+
+    database = Database.from_settings(settings)
+    try:
+        with database.unit_of_work() as db:
+            names = [m.name for m in ensure_default_machines(db, list(settings.devices))]
+    finally:
+        database.dispose()
+    if names:
+        print(f"registered machine(s): {', '.join(names)}")
+
+
 def _print_once(*lines: str) -> None:
     width = max(len(line) for line in lines) + 4
     print("=" * width)
@@ -156,6 +172,7 @@ def _serve(args: argparse.Namespace, settings: Settings) -> int:
     if not args.no_migrate:
         _migrate_to_head(settings)
     _ensure_admin(settings)
+    _ensure_default_machines(settings)
     print(f"OpenCPM on http://{settings.host}:{settings.port}  "
           f"(API docs: http://{settings.host}:{settings.port}/docs)", flush=True)
     # One worker on purpose: the device manager in this process owns the serial ports.
