@@ -1,4 +1,5 @@
-"""`opencpm serve | migrate | create-user | seed-demo`: running and administering the server.
+"""`opencpm serve | migrate | create-user | set-password | seed-demo`: running and
+administering the server.
 
 Every command reads the same `Settings` (OPENCPM_* environment, optional .env) and reports bad
 configuration or an unreachable database as one clear line on stderr with exit code 2 / 1,
@@ -46,6 +47,18 @@ def register(commands: argparse._SubParsersAction) -> None:
     source.add_argument("--generate-password", action="store_true",
                         help="generate a password and print it once")
     create.set_defaults(handler=_guarded(_create_user))
+
+    reset = commands.add_parser(
+        "set-password", help="set a user's password (ends their sessions); e.g. a lost admin password"
+    )
+    reset.add_argument("--username", required=True)
+    source = reset.add_mutually_exclusive_group()
+    source.add_argument("--password", help="the password (visible in the process list!)")
+    source.add_argument("--password-stdin", action="store_true",
+                        help="read the password from the first line of standard input")
+    source.add_argument("--generate-password", action="store_true",
+                        help="generate a password and print it once")
+    reset.set_defaults(handler=_guarded(_set_password))
 
     seed = commands.add_parser(
         "seed-demo", help="add a demo therapist, patient login and patients (idempotent)"
@@ -225,6 +238,37 @@ def _create_user(args: argparse.Namespace, settings: Settings) -> int:
     print(summary)
     if generated:
         _print_once(f"Password for '{data.username}': {password}", "It is shown only this once.")
+    return 0
+
+
+def _set_password(args: argparse.Namespace, settings: Settings) -> int:
+    from opencpm.core.db import Database
+    from opencpm.core.errors import NotFound
+    from opencpm.core.security import Passwords
+    from opencpm.domain.audit.service import Actor
+    from opencpm.domain.users.schemas import UserUpdate
+    from opencpm.domain.users.service import find_user, update_user
+
+    try:
+        password, generated = _read_password(args)
+    except _PasswordsDiffer:
+        print("opencpm: the passwords do not match", file=sys.stderr)
+        return 2
+    data = UserUpdate(password=password)
+    _migrate_to_head(settings)
+    database = Database.from_settings(settings)
+    try:
+        with database.unit_of_work() as db:
+            user = find_user(db, args.username)
+            if user is None:
+                raise NotFound(f"no user named {args.username!r}")
+            update_user(db, Passwords.from_settings(settings), user, data, actor=Actor.SYSTEM)
+    finally:
+        database.dispose()
+    print(f"password of '{args.username.strip().lower()}' changed; their sessions have ended")
+    if generated:
+        _print_once(f"New password for '{args.username}': {password}",
+                    "It is shown only this once.")
     return 0
 
 

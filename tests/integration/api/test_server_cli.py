@@ -59,6 +59,31 @@ def test_create_user_then_conflict(cli_env: dict[str, str],
     assert "username 'dr.ruiz' is taken" in capsys.readouterr().err
 
 
+def test_set_password_replaces_the_password(
+    cli_env: dict[str, str], capsys: pytest.CaptureFixture[str]
+) -> None:
+    from opencpm.core.config import Settings
+    from opencpm.core.db import Database
+    from opencpm.core.security import Passwords
+    from opencpm.domain.users.service import find_user
+
+    assert main(["create-user", "--username", "boss", "--role", "admin",
+                 "--password", "first-password"]) == 0
+    assert main(["set-password", "--username", "BOSS", "--password", "second-password"]) == 0
+    assert "password of 'boss' changed" in capsys.readouterr().out
+    settings = Settings()
+    database = Database.from_settings(settings)
+    try:
+        with database.unit_of_work() as db:
+            user = find_user(db, "boss")
+            assert user is not None
+            assert Passwords.from_settings(settings).verify(user.password_hash, "second-password")
+    finally:
+        database.dispose()
+    assert main(["set-password", "--username", "ghost", "--password", "whatever-pw"]) == 1
+    assert "no user named 'ghost'" in capsys.readouterr().err
+
+
 def test_create_user_generates_a_password_when_asked(
     cli_env: dict[str, str], capsys: pytest.CaptureFixture[str]
 ) -> None:
