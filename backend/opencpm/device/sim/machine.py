@@ -40,6 +40,7 @@ from .gcode import (
     SetWco,
     Sync,
     Vector,
+    read_number,
 )
 from .planner import MotionSettings, Planner
 from .settings import OK, SimSettings
@@ -174,6 +175,7 @@ class GrblSimulator:
         self.wco_counter = 0
         self.ovr_counter = 0
         self.dwell_until: float | None = None
+        self.door_flush = False
 
     def _announce(self) -> None:
         self._write(BANNER)
@@ -675,8 +677,6 @@ class GrblSimulator:
                 return E_IDLE_ERROR
             store_startup = True
             index = 2
-        from .gcode import read_number
-
         parsed = read_number(line, index)
         if parsed is None:
             return E_BAD_NUMBER
