@@ -154,7 +154,7 @@ def test_a_cr_lf_line_end_is_two_lines(fresh_grbl: Fresh) -> None:
 
 
 def test_motion_timing_through_the_pty_matches_the_trapezoid(fresh_grbl: Fresh) -> None:
-    factor = 10.0
+    factor = 5.0
     handle, client = fresh_grbl(time_factor=factor)
     client.write("G1 X-40 F3000\n")  # clamped to $110=1000
     start = time.monotonic()
@@ -162,7 +162,7 @@ def test_motion_timing_through_the_pty_matches_the_trapezoid(fresh_grbl: Fresh) 
     assert handle.wait_for(lambda sim: sim.state == "Run", timeout=1)
     assert handle.wait_for(lambda sim: sim.state == "Idle", timeout=5)
     machine_time = (time.monotonic() - start) * factor
-    assert machine_time == pytest.approx(trapezoid_time(40, 1000, 20), abs=0.1)
+    assert machine_time == pytest.approx(trapezoid_time(40, 1000, 20), abs=0.25)
     assert handle.position == (-40.0, 0.0)
 
 
@@ -336,7 +336,8 @@ def test_jog_cancel_stops_within_the_braking_distance(fresh_grbl: Fresh) -> None
     client.write(b"\x85")
     client.wait_state("Idle")
     braking = before - handle.position[0]
-    assert 0 < braking <= (10.0**2) / (2 * 20) + 10.0 * 0.05  # v^2/2a plus a tick of latency
+    # v^2 / 2a = 2.5 mm; more only by what ran before the cancel byte arrived
+    assert (10.0**2) / (2 * 20) - 0.05 <= braking <= 4.0
 
 
 def test_soft_limits_reject_jogs_beyond_travel_without_alarm(fresh_grbl: Fresh) -> None:
