@@ -379,10 +379,11 @@ def serve_link(
     settings: Mapping[int, float] | None = None,
     time_factor: float = 1.0,
     stop: threading.Event | None = None,
-    announce: Callable[[str], None] | None = print,
+    announce: Callable[[str], None] | None = None,
 ) -> None:
     """Run a simulator until interrupted (Ctrl-C) or `stop` is set, reachable through the
-    symlink `link_path` (e.g. ./ttyGRBL) so that an external G-code sender can open it."""
+    symlink `link_path` (e.g. ./ttyGRBL) so that an external G-code sender can open it.
+    `announce` (e.g. `print`) receives a one-line description once the link exists."""
     if os.path.lexists(link_path) and not os.path.islink(link_path):
         raise FileExistsError(f"{link_path} exists and is not a symlink; refusing to replace it")
     handle = start_pty_simulator(settings, time_factor=time_factor, preset=preset, link_path=link_path)
