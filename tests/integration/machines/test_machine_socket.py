@@ -4,6 +4,7 @@ the lease watchdog, garbage input, and who may open the socket."""
 
 from __future__ import annotations
 
+import os
 import time
 from collections.abc import Callable
 from typing import Any
@@ -16,6 +17,14 @@ from opencpm.domain.audit.models import AuditEvent
 from opencpm.domain.users.models import Role
 
 from machines_support import LiveServer, Staff, wait_until
+
+@pytest.fixture(params=["postgresql" if os.environ.get("OPENCPM_TEST_DATABASE_URL") else "sqlite"])
+def backend(request: pytest.FixtureRequest) -> str:
+    """These tests are about the socket, the lease and the device, not the database: they run
+    once, on PostgreSQL when it is configured (its audit writes are the stricter check), else
+    on SQLite. The REST tests (test_machines_api.py) run on both."""
+    return str(request.param)
+
 
 # A program that keeps the simulated machine busy for seconds at time factor 10: 30 strokes of
 # 40 mm at F1000 (about 2.4 s each of machine time), twice what GRBL's planner holds, so

@@ -1,0 +1,72 @@
+"""The control lease's rules, on a fake clock (no threads, no I/O)."""
+
+from __future__ import annotations
+
+import pytest
+
+from opencpm.device.lease import ClientIdentity, ControlLease
+
+
+class FakeClock:
+    def __init__(self) -> None:
+        self.now = 100.0
+
+    def __call__(self) -> float:
+        return self.now
+
+
+ALICE_TAB = ClientIdentity(key="1:tab-a", owner="1", user_id=1, username="alice")
+ALICE_OTHER_TAB = ClientIdentity(key="1:tab-b", owner="1", user_id=1, username="alice")
+BOB = ClientIdentity(key="2:-", owner="2", user_id=2, username="bob")
+
+
+@pytest.fixture
+def clock() -> FakeClock:
+    return FakeClock()
+
+
+@pytest.fixture
+def lease(clock: FakeClock) -> ControlLease:
+    return ControlLease(0.75, clock=clock, wall_clock=lambda: 1_700_000_000.0)
+
+
+def test_heartbeats_keep_it_and_silence_lapses_it(lease: ControlLease, clock: FakeClock) -> None:
+    assert lease.take(ALICE_TAB) is None
+    for _ in range(10):  # 250 ms heartbeats for 2.5 s: never lapses
+        clock.now += 0.25
+        assert lease.heartbeat(ALICE_TAB.key)
+        assert lease.lapsed() is None
+    clock.now += 0.75
+    assert lease.lapsed() is None  # exactly at the timeout: still held
+    clock.now += 0.01
+    lapsed = lease.lapsed()
+    assert lapsed is not None and lapsed.client == ALICE_TAB
+    assert lease.holder is None and lease.lapsed() is None  # vacated once, not re-acquired
+    assert not lease.heartbeat(ALICE_TAB.key)  # a late heartbeat does not bring it back
+
+
+def test_only_the_holder_heartbeats_and_take_over_is_explicit(lease: ControlLease, clock: FakeClock) -> None:
+    lease.take(ALICE_TAB)
+    assert not lease.heartbeat(BOB.key)
+    assert not lease.release(BOB.key) and lease.is_holder(ALICE_TAB.key)
+    clock.now += 0.5
+    previous = lease.take(BOB)
+    assert previous is not None and previous.client == ALICE_TAB
+    assert lease.is_holder(BOB.key) and not lease.heartbeat(ALICE_TAB.key)
+    assert lease.held_by_other_owner("1") and lease.owned_by("2")
+    assert lease.holder is not None and lease.holder.as_dict() == {
+        "user_id": 2, "username": "bob", "since": 1_700_000_000.0}
+
+
+def test_tabs_of_one_session_are_distinct_clients(lease: ControlLease) -> None:
+    lease.take(ALICE_TAB)
+    assert not lease.heartbeat(ALICE_OTHER_TAB.key)
+    assert not lease.held_by_other_owner("1")  # but REST calls of that session count as hers
+    assert lease.take(ALICE_TAB) is None  # re-taking by the holder is a renewal, not a take-over
+    assert lease.release(ALICE_TAB.key) and lease.holder is None
+
+
+def test_timeout_is_bounded() -> None:
+    for bad in (0.0, -1.0, 0.01, 61.0):
+        with pytest.raises(ValueError):
+            ControlLease(bad)
