@@ -19,8 +19,9 @@ It behaves like the firmware rather than answering `ok` to everything (the yards
 
 Public API (device layer, CLI and tests use these):
 
-    start_pty_simulator(settings=None, *, time_factor=1.0, preset="ankle") -> SimulatorHandle
-    open_sim_url("sim://ankle?time_factor=10") -> SimulatorHandle
+    start_pty_simulator(settings=None, *, time_factor=1.0, preset="ankle",
+                        homing_succeeds=True, link_latency_s=0.0) -> SimulatorHandle
+    open_sim_url("sim://ankle?time_factor=10&latency_ms=16&homing=fail&110=800") -> SimulatorHandle
     serve_link("./ttyGRBL", preset="ankle", time_factor=1.0)   # blocks until Ctrl-C
     SimulatorHandle: .port .simulator .faults .stats .position .work_position .state
                      .wait_for(predicate, timeout) .stop(); a context manager
@@ -36,7 +37,9 @@ Decisions and known differences from the real firmware:
 - Not modelled: the EEPROM write pause of serial RX, probing (G38.x -> error:20), inverse-time
   feed (G93 -> error:20), the stepper segment buffer's few-ms lag, Door:1/Door:3 (no door
   switch: Door:2 while stopping, Door:0 stopped), parking, laser mode, Pn: (no pins), Ln:.
-- Opening the pty does not reset the simulator (no DTR): send 0x18 to get a banner.
+- Opening the pty does not reset the simulator (a pty has no DTR line): send 0x18 to get a
+  banner. The line is not paced at 115200 baud; `link_latency_s` models an adapter's latency.
+- Presets: "stock" (GRBL's defaults), "ankle" and "shoulder" (the published machine's settings).
 """
 
 from __future__ import annotations
