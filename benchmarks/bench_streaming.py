@@ -9,14 +9,19 @@ preset: the published machine's settings) at time factor 1 (real time):
 - word: a word of letters traced by the big toe (the compiler's single-stroke font), F1000;
 
 it prints (actual run time) / (planner-predicted time) for character counting and for
-send-and-wait side by side. Actual run time is the controller's `ProgramFinished.wall_s`: from
+send-and-wait side by side, twice: over the bare pty (no latency at all: GRBL's `ok` comes back
+within a millisecond, so even send-and-wait keeps the planner fed), and through a model of a
+real USB-serial link (`SerialLinkModel`: 115200 baud, 10 bits a byte, plus a fixed latency each
+way: 4 ms, and 16 ms, the default latency timer of FTDI adapters), where a round trip per line
+starves the planner once it gets longer than the time a short segment takes to run. Actual run time is the controller's `ProgramFinished.wall_s`: from
 the first byte sent to the `ok` of the closing `G4 P0.01` (GRBL answers a dwell only once the
 planner has drained), minus that 0.01 s dwell. The prediction is `motion.planner.simulate` with
 the same settings. Target: character counting within 2 % of the prediction. Send-and-wait is
 there for contrast: with one line in flight the planner never holds more than a block or two,
 so every short segment must be able to stop at its end.
 
-Figures are printed and written to benchmarks/results/streaming.json. Not a timed test.
+Character counting is also run with a model link: it keeps up to 128 bytes in flight, so
+latency does not starve it. Figures are printed and written to benchmarks/results/streaming.json. Not a timed test.
 """
 
 from __future__ import annotations
@@ -24,11 +29,19 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import platform
+import pty
+import select
 import sys
+import threading
 import time
+import tty
+from collections import deque
 from pathlib import Path
 from typing import Any
+
+import serial
 
 from opencpm.device.controller import Controller
 from opencpm.device.events import Outcome
@@ -58,18 +71,83 @@ def word_program(text: str, feed: float) -> str:
     profile = published_ankle_profile()
     routine = Routine.model_validate({
         "name": "benchmark word",
-        "movements": [{"type": "letters", "text": text, "reach_x": {"mm": 80}, "reach_y": {"mm": 40},
+        "movements": [{"type": "letters", "text": text, "reach_x": {"mm": 40}, "reach_y": {"mm": 20},
                        "feed": feed, "cycles": 1}],
     })
     return compile_routine(routine, profile, Side.RIGHT).text
 
 
-def run_one(sim: Any, text: str, send_and_wait: bool) -> dict[str, Any]:
+class SerialLinkModel:
+    """A relay between the controller and the simulator's pty that delivers bytes as a real
+    serial link would: at `baud` (10 bits a byte) and `latency_s` late, in both directions.
+    The controller opens `.port` (a pty of its own) exactly like a USB port."""
+
+    def __init__(self, target: str, *, baud: int = 115200, latency_s: float = 0.004) -> None:
+        self.byte_s = 10.0 / baud
+        self.latency_s = latency_s
+        self._master, self._slave = pty.openpty()
+        tty.setraw(self._slave)
+        self.port = os.ttyname(self._slave)
+        self._target = serial.Serial(target, baud, timeout=0)
+        self._stop = threading.Event()
+        self._threads = [
+            threading.Thread(target=self._relay, args=(self._read_host, self._write_target), daemon=True),
+            threading.Thread(target=self._relay, args=(self._read_target, self._write_host), daemon=True),
+        ]
+        for thread in self._threads:
+            thread.start()
+
+    def _read_host(self) -> bytes:
+        ready, _, _ = select.select([self._master], [], [], 0.0005)
+        if not ready:
+            return b""
+        try:
+            return os.read(self._master, 4096)
+        except OSError:
+            return b""
+
+    def _write_host(self, data: bytes) -> None:
+        os.write(self._master, data)
+
+    def _read_target(self) -> bytes:
+        data = self._target.read(self._target.in_waiting or 1)
+        return data
+
+    def _write_target(self, data: bytes) -> None:
+        self._target.write(data)
+
+    def _relay(self, read: Any, write: Any) -> None:
+        queue: deque[tuple[float, bytes]] = deque()
+        wire_free = 0.0  # when the last queued byte has left the wire
+        while not self._stop.is_set():
+            data = read()
+            now = time.monotonic()
+            if data:
+                wire_free = max(wire_free, now) + len(data) * self.byte_s
+                queue.append((wire_free + self.latency_s, data))
+            while queue and queue[0][0] <= now:
+                write(queue.popleft()[1])
+            if not data:
+                time.sleep(0.0002)
+
+    def stop(self) -> None:
+        self._stop.set()
+        for thread in self._threads:
+            thread.join(timeout=2)
+        self._target.close()
+        for fd in (self._master, self._slave):
+            try:
+                os.close(fd)
+            except OSError:
+                pass
+
+
+def run_one(sim: Any, text: str, send_and_wait: bool, port: str | None = None) -> dict[str, Any]:
     profile = published_ankle_profile()
     toolpath = parse_program(text)
     assert toolpath.ok, toolpath.errors
     predicted = simulate(toolpath, profile.grbl).duration_s
-    controller = Controller(sim.port, profile, name="bench", poll_hz=10.0, reconnect=False)
+    controller = Controller(port or sim.port, profile, name="bench", poll_hz=10.0, reconnect=False)
     controller.start()
     try:
         if not controller.wait_connected(10.0):
@@ -101,25 +179,35 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--word", default="CPM")
     parser.add_argument("--no-write", action="store_true")
     parser.add_argument("--quick", action="store_true", help="character counting only")
+    parser.add_argument("--latency-ms", default="4,16",
+                        help="one-way latencies of the modelled USB-serial link, comma-separated "
+                        "(empty: bare pty only)")
     args = parser.parse_args(argv)
+    links: list[float | None] = [None] + [float(v) for v in args.latency_ms.split(",") if v.strip()]
 
     programs = {"circle_720_segments_F1000": circle_program(), f"word_{args.word}_F1000": word_program(args.word, 1000.0)}
     results: dict[str, Any] = {}
     for name, text in programs.items():
         rows = []
-        for send_and_wait in (False,) if args.quick else (False, True):
-            sim = start_pty_simulator(time_factor=args.time_factor, preset="ankle")
-            try:
-                row = run_one(sim, text, send_and_wait)
-                row["lost_rx_bytes"] = sim.stats.lost_rx_bytes
-            finally:
-                sim.stop()
-            if args.time_factor != 1.0:
-                row["actual_s_scaled_to_real_time"] = round(row["actual_s"] * args.time_factor, 3)
-                row["ratio"] = round(row["actual_s"] * args.time_factor / row["predicted_s"], 4)
-            rows.append(row)
-            print(f"{name:32s} {row['mode']:20s} lines {row['lines']:4d}  predicted {row['predicted_s']:7.3f} s  "
-                  f"actual {row['actual_s']:7.3f} s  ratio {row['ratio']:.4f}", flush=True)
+        for link in links:
+            for send_and_wait in (False,) if args.quick else (False, True):
+                sim = start_pty_simulator(time_factor=args.time_factor, preset="ankle")
+                relay = None if link is None else SerialLinkModel(sim.port, latency_s=link / 1000)
+                try:
+                    row = run_one(sim, text, send_and_wait, None if relay is None else relay.port)
+                    row["lost_rx_bytes"] = sim.stats.lost_rx_bytes
+                finally:
+                    if relay is not None:
+                        relay.stop()
+                    sim.stop()
+                row["link"] = "pty" if link is None else f"115200 baud + {link:g} ms each way"
+                if args.time_factor != 1.0:
+                    row["actual_s_scaled_to_real_time"] = round(row["actual_s"] * args.time_factor, 3)
+                    row["ratio"] = round(row["actual_s"] * args.time_factor / row["predicted_s"], 4)
+                rows.append(row)
+                print(f"{name:28s} {row['link']:28s} {row['mode']:19s} lines {row['lines']:4d}  "
+                      f"predicted {row['predicted_s']:7.3f} s  actual {row['actual_s']:7.3f} s  ratio {row['ratio']:.4f}",
+                      flush=True)
         results[name] = rows
     cc = [r for rows in results.values() for r in rows if r["mode"] == "character_counting"]
     within = all(abs(r["ratio"] - 1.0) <= TARGET_RATIO_ERROR for r in cc)

@@ -258,6 +258,7 @@ class Controller:
         self._handshaking = False
         self._link_broken: str | None = None
         self._link_error: str | None = None
+        self._last_line_write = 0.0  # when a line (not a realtime byte) last went out
         self._channel = LineChannel(DEFAULT_RX_SIZE)
         self._version: str | None = None
         self._planner_blocks = 15
@@ -748,6 +749,8 @@ class Controller:
             time.sleep(0.005)
 
     def _write_locked(self, data: bytes) -> None:
+        if b"\n" in data:
+            self._last_line_write = time.monotonic()
         try:
             self._transport.write(data)
         except TransportError as error:
@@ -1267,6 +1270,7 @@ class Controller:
             self._pump_locked()
 
     def _on_status(self, status: p.Status, now: float) -> None:
+        asked_at = self._poll_sent_at
         self._status = status
         self._status_seq = self._poll_seq if self._poll_sent_at is not None else self._status_seq
         self._poll_sent_at = None
@@ -1303,6 +1307,34 @@ class Controller:
             )
         if self._connected and self._jog is not None:
             self._pump_jog_locked()
+        if asked_at is not None and self._answers_lost(status, asked_at):
+            self._recover_lost_answers()
+
+    def _answers_lost(self, status: p.Status, asked_at: float) -> bool:
+        """True when lines are still waiting for an answer that can no longer come: a report
+        asked for well after the last line went out says GRBL is idle with its RX buffer and
+        planner empty, so every line was read and executed — their `ok`s were garbled on the
+        wire (line noise). Needs `Bf` in reports ($10 bit 1). A program's own dwell (G4) keeps
+        GRBL idle while it waits, so it disables the check."""
+        if self._channel.empty or status.state != "Idle" or asked_at - self._last_line_write < 0.3:
+            return False
+        if status.rx_free is None or status.planner_free is None:
+            return False
+        if status.rx_free < self._channel.rx_size - 1 or status.planner_free < self._planner_blocks:
+            return False
+        from .streamer import DRAIN_LINE
+
+        return not any("G4" in entry.text.upper() and entry.text != DRAIN_LINE for entry in self._channel.in_flight())
+
+    def _recover_lost_answers(self) -> None:
+        count = self._channel.count
+        lost_run = any(isinstance(e.tag, StreamTag) for e in self._channel.in_flight())
+        self._fail_in_flight_locked("its answer was lost")
+        reason = f"the controller's answer to {count} line(s) was lost on the wire (line noise?)"
+        self._emit_locked(MessageEvent(text=reason, level="warning"))
+        if lost_run:
+            # An `ok` or an `error:N`? Nobody can tell now: the run cannot be called complete.
+            self._halt_run_locked(Outcome.ERROR, reason + "; the run cannot be verified")
 
     def _on_alarm(self, alarm: p.Alarm) -> None:
         event = AlarmEvent(code=alarm.code, meaning=alarm.meaning)

@@ -192,3 +192,21 @@ def test_a_port_that_does_not_exist_reports_and_keeps_retrying(make_controller, 
     with pytest.raises(InvalidState.__mro__[1]):  # DeviceError: NotConnected
         controller.hold()
     assert controller.log.of(StateChanged)
+
+
+def test_a_garbled_ok_does_not_hang_the_run(make_sim, make_controller, wait_until) -> None:
+    from opencpm.device.events import MessageEvent, StatusEvent
+
+    sim = make_sim(time_factor=20.0)
+    controller = make_controller(sim, poll_hz=1.0)  # a quiet line: the next output is our `ok`
+    mark = controller.log.mark()
+    controller.log.wait_for(StatusEvent, since=mark, timeout=3.0)
+    sim.faults.corrupt_output(after=0, mask=0x04)  # "ok" arrives as "kk": unreadable
+    controller.run_program(["G21"], label="noisy")
+    finished = controller.wait_for_program(5.0)
+    assert finished is not None and finished.outcome is Outcome.ERROR
+    assert "lost" in finished.reason
+    assert any("lost" in e.text for e in controller.log.since(mark, MessageEvent))
+    wait_until(lambda: controller.snapshot().state is ControllerState.IDLE, 3.0)
+    controller.run_program(["G1X1F600", "G1X0"])  # the channel is consistent again
+    assert controller.wait_for_program(10.0).outcome is Outcome.COMPLETED

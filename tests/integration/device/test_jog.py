@@ -131,3 +131,30 @@ def test_default_allowed_box_is_travel_and_anatomical_caps_of_both_sides(make_si
         assert side_box.y_min <= box.y_min and box.y_max <= side_box.y_max
     travel = profile.travel
     assert travel.x_min <= box.x_min and box.x_max <= travel.x_max
+
+
+def test_hold_during_a_continuous_jog_cancels_it_promptly(make_sim, make_controller, wait_until) -> None:
+    # What the safety watchdog does when the controlling client goes silent mid-jog.
+    sim = make_sim(time_factor=1.0)
+    controller = make_controller(sim)
+    controller.jog_start(0.0, -1.0, 300.0)
+    wait_until(lambda: sim.position[1] < -0.5, 3.0)
+    held_at = time.monotonic()
+    controller.hold("control lease lapsed")
+    wait_until(lambda: controller.snapshot().state is ControllerState.IDLE, 3.0)
+    stopped = sim.position
+    time.sleep(0.5)
+    assert sim.position == stopped
+    assert time.monotonic() - held_at < 1.5
+    assert controller.snapshot().hold_reason == "control lease lapsed"
+
+
+def test_go_to_zero_after_jogging(make_sim, make_controller, wait_until) -> None:
+    sim = make_sim(time_factor=20.0)
+    controller = make_controller(sim)
+    controller.jog_step(6.0, -4.0, 300.0)
+    wait_until(lambda: controller.snapshot().state is ControllerState.IDLE and sim.position[0] > 5.9, 10.0)
+    controller.go_to_zero(5000.0)  # capped to the machine's max rate
+    finished = controller.wait_for_program(10.0)
+    assert finished.label == "go to zero" and finished.outcome.value == "completed"
+    assert sim.position == (0.0, 0.0)

@@ -128,3 +128,19 @@ def test_a_second_run_while_running_is_refused_and_bad_programs_too(make_sim, ma
     with pytest.raises(InvalidState):
         controller.run_program(["G1X1F100"])
     assert controller.wait_for_program(20.0).outcome is Outcome.COMPLETED
+
+
+def test_feed_override_reaches_the_machine(make_sim, make_controller, wait_until) -> None:
+    sim = make_sim(time_factor=2.0)
+    controller = make_controller(sim)
+    controller.run_program(["G1X40F600", "G1X0"], label="override")
+    controller.feed_override(50)
+    wait_until(lambda: controller.snapshot().overrides is not None and controller.snapshot().overrides[0] == 50, 5.0)
+    controller.feed_override(120)
+    wait_until(lambda: controller.snapshot().overrides[0] == 120, 5.0)
+    from opencpm.device.errors import InvalidState
+
+    with pytest.raises(InvalidState):
+        controller.feed_override(500)
+    controller.stop()
+    assert controller.wait_for_program(10.0).outcome is Outcome.STOPPED
