@@ -67,12 +67,19 @@ AUDITED = {
 
 
 def _error(kind: str, detail: Any, message: m.ClientMessage | None = None,
-           command: str | None = None) -> dict[str, Any]:
+           raw: dict[str, Any] | None = None) -> dict[str, Any]:
+    """An error reply; it names the command and echoes the request id when they are known
+    (also for a message that failed validation, if its `type`/`id` are plain values)."""
     reply: dict[str, Any] = {"type": "error", "error": kind, "detail": detail}
     if message is not None:
         reply["command"], reply["id"] = message.type, message.id
-    elif command is not None:
-        reply["command"] = command
+    elif raw is not None:
+        command, request_id = raw.get("type"), raw.get("id")
+        if isinstance(command, str) and len(command) <= 64:
+            reply["command"] = command
+        if (isinstance(request_id, str) and len(request_id) <= 64) or (
+                isinstance(request_id, int) and not isinstance(request_id, bool)):
+            reply["id"] = request_id
     return reply
 
 
@@ -149,7 +156,6 @@ class _Connection:
             return _error("invalid_json", "the message is not valid JSON")
         if not isinstance(data, dict):
             return _error("invalid_message", "a message is a JSON object with a \"type\"")
-        command = data.get("type")
         try:
             message = m.client_message.validate_python(data)
         except ValidationError as exc:
@@ -157,9 +163,8 @@ class _Connection:
             if kinds & {"union_tag_invalid", "union_tag_not_found"}:
                 return _error("unknown_type",
                               f"\"type\" must be one of: {', '.join(m.MESSAGE_TYPES)}",
-                              command=command if isinstance(command, str) else None)
-            return _error("invalid_message", validation_details(exc.errors()),
-                          command=command if isinstance(command, str) else None)
+                              raw=data)
+            return _error("invalid_message", validation_details(exc.errors()), raw=data)
         try:
             return await self.dispatch(message)
         except DeviceError as error:
@@ -197,6 +202,10 @@ class _Connection:
                 await run_in_threadpool(manager.stop, mid, key)
             case m.EmergencyStop():
                 await run_in_threadpool(manager.emergency_stop, mid, key)
+            case m.GoToZero(feed=feed):
+                await run_in_threadpool(manager.go_to_zero, mid, key, feed)
+            case m.FeedOverride(percent=percent):
+                await run_in_threadpool(manager.feed_override, mid, key, percent)
         self._audit(message)
         reply: dict[str, Any] = {"type": "ack", "command": message.type, "id": message.id}
         if result:

@@ -11,9 +11,10 @@ out — so that it can later run as a separate machine agent next to the machine
     watch(id, callback) -> unsubscribe               callback(MachineUpdate) on the event loop
     take_control(id, client) ; release_control(id, key) ; heartbeat(id, key) -> bool
     hold / resume / stop / emergency_stop / jog_step / jog_start / jog_release (id, key, ...)
-    run_program(id, lines, ..., owner=) ; go_to_zero(id, feed, owner=)
+    go_to_zero(id, key, feed) ; feed_override(id, key, percent)
+    run_program(id, lines, ..., owner=) ; set_patient_context(id, side=, allowed_box=)
     unlock / set_work_zero / confirm_position / acknowledge_settings (id, owner=)
-    firmware_settings(id) -> dict ; set_side(id, side)
+    firmware_settings(id) -> dict ; set_side(id, side) ; holder(id) ; is_controller(id, key)
 
 Nothing outside reaches into a controller: callers get dicts and events, never the object.
 
@@ -45,7 +46,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
-from opencpm.motion.geometry import DeviceProfile, Side
+from opencpm.motion.geometry import Box, DeviceProfile, Side
 from opencpm.motion.kinematics import joint_angles
 
 from .controller import Controller, ControllerSnapshot
@@ -174,6 +175,7 @@ class _Machine:
     controller: Controller | None = None
     unsubscribe: Callable[[], None] | None = None
     last_lapse: dict[str, Any] | None = None
+    allowed_box: Box | None = None  # patient limits for jogs; None: the controller's default
     watchers: tuple[Watcher, ...] = ()
     lock: threading.RLock = field(default_factory=threading.RLock)
 
@@ -299,6 +301,7 @@ class MachineManager:
             controller = Controller(config.port_url, config.profile, baud=config.baud, name=config.name, **options)
             machine.unsubscribe = controller.subscribe(lambda event, m=machine: self._relay(m, event))
             machine.controller = controller
+            controller.set_allowed_box(machine.allowed_box)
             controller.start()
 
     def disconnect(self, machine_id: int, *, owner: str | None = None) -> None:
@@ -363,6 +366,18 @@ class MachineManager:
         machine = self._get(machine_id)
         with machine.lock:
             machine.side = side
+
+    def set_patient_context(self, machine_id: int, *, side: Side, allowed_box: Box | None) -> None:
+        """Who is on the machine, as far as the device cares: the treated side (for the joint
+        angles) and the box every jog is clamped to (patient limits ∩ anatomical caps ∩
+        travel, from `motion.envelope.allowed_box`). None: the machine's default safe box.
+        Kept across reconnects; the sessions feature sets it when a patient is seated."""
+        machine = self._get(machine_id)
+        with machine.lock:
+            machine.side = side
+            machine.allowed_box = allowed_box
+            if machine.controller is not None:
+                machine.controller.set_allowed_box(allowed_box)
 
     def watch(self, machine_id: int, watcher: Watcher) -> Callable[[], None]:
         """Receive the machine's events (on the bound event loop). Returns unsubscribe."""
@@ -561,8 +576,8 @@ class MachineManager:
         """Stream a validated program; the caller's login session must control the machine."""
         self._for_owner(machine_id, owner, need_lease=True).run_program(lines, line_numbers, trace, label)
 
-    def go_to_zero(self, machine_id: int, feed: float, *, owner: str) -> None:
-        self._for_owner(machine_id, owner, need_lease=True).go_to_zero(feed)
+    def go_to_zero(self, machine_id: int, client_key: str, feed: float) -> None:
+        self._controlled(machine_id, client_key).go_to_zero(feed)
 
     def unlock(self, machine_id: int, *, owner: str) -> None:
         self._for_owner(machine_id, owner).unlock()
@@ -605,7 +620,7 @@ def _view(
             "hold_reason": "", "last_lapse": last_lapse, "control": control,
             "position_trusted": True, "untrusted_reason": "", "settings_mismatch": [],
             "settings_acknowledged": False, "can_run": False, "firmware_version": None,
-            "link_error": None,
+            "link_error": None, "allowed_box": None,
         }
     program = None
     if snap.program is not None:
@@ -626,6 +641,7 @@ def _view(
         "settings_mismatch": [d.as_dict() for d in snap.settings_mismatch],
         "settings_acknowledged": snap.settings_acknowledged, "can_run": snap.can_run,
         "firmware_version": snap.firmware_version, "link_error": snap.link_error,
+        "allowed_box": jsonable(snap.allowed_box),
     }
 
 

@@ -363,3 +363,33 @@ def test_who_may_open_the_socket(
     with pytest.raises(ConnectionClosed) as closed:
         sock.wait_for("never", timeout=3.0)
     assert closed.value.rcvd is not None and closed.value.rcvd.code == 1008
+
+
+def test_jogs_are_clamped_to_the_patients_box_and_angles_follow_the_side(
+    staff: Callable[..., Staff], sim_machine: Callable[..., int], server: LiveServer
+) -> None:
+    from opencpm.motion.geometry import Box, Side
+
+    machine_id = sim_machine(time_factor=20.0)
+    server.manager.set_patient_context(
+        machine_id, side=Side.LEFT, allowed_box=Box(x_min=-10, x_max=10, y_min=-5, y_max=5))
+    alice = staff(Role.THERAPIST)
+    sock = alice.socket(machine_id, client="a")
+    snapshot = sock.recv()
+    assert snapshot["machine"]["allowed_box"] == {"x_min": -10, "x_max": 10, "y_min": -5, "y_max": 5}
+    assert snapshot["machine"]["side"] == "left"
+    _take_control(sock)
+    sock.start_heartbeats()
+    reply = sock.command({"type": "jog_step", "dx": 50, "dy": 0, "feed": 5000})
+    assert reply["type"] == "ack"
+    assert reply["jog"]["target"] == [10.0, 0.0] and reply["jog"]["clamped"] is True
+    assert "F300" in reply["jog"]["line"]  # the jog feed is capped whatever was asked
+    status = sock.wait_for("status", lambda m: m["state"] == "idle"
+                           and m["position"]["x"] == pytest.approx(10.0, abs=0.01), timeout=5.0)
+    # Left foot: +X is adduction (mirrored), computed by the backend for the browser.
+    assert status["angles"]["adduction"] > 2.0 and status["angles"]["abduction"] == 0.0
+    assert sock.command({"type": "feed_override", "percent": 80})["type"] == "ack"
+    assert sock.command({"type": "feed_override", "percent": 5})["error"] == "invalid_message"
+    assert sock.command({"type": "go_to_zero", "feed": 600})["type"] == "ack"
+    sock.wait_for("status", lambda m: m["state"] == "idle" and m["position"] == {"x": 0.0, "y": 0.0},
+                  timeout=5.0)

@@ -10,6 +10,7 @@ Client -> server (JSON objects; an optional `id` is echoed in the answer):
     {"type": "jog_release"}
     {"type": "hold", "reason": "patient discomfort"} ; {"type": "resume"}
     {"type": "stop"} ; {"type": "emergency_stop"}
+    {"type": "go_to_zero", "feed": 300}  ; {"type": "feed_override", "percent": 80}  (10-200)
 
 Server -> client: `snapshot` on join (the full state, replayed), then every machine event
 (`status` with `position` mm and `angles` deg at the polling rate, `state_changed`, `progress`,
@@ -89,14 +90,24 @@ class EmergencyStop(_Message):
     type: Literal["emergency_stop"]
 
 
+class GoToZero(_Message):
+    type: Literal["go_to_zero"]
+    feed: Feed = 300.0
+
+
+class FeedOverride(_Message):
+    type: Literal["feed_override"]
+    percent: Annotated[int, Field(strict=True, ge=10, le=200)]
+
+
 ClientMessage = Annotated[
     TakeControl | ReleaseControl | Heartbeat | JogStep | JogStart | JogRelease | Hold | Resume
-    | Stop | EmergencyStop,
+    | Stop | EmergencyStop | GoToZero | FeedOverride,
     Field(discriminator="type"),
 ]
 client_message: TypeAdapter[ClientMessage] = TypeAdapter(ClientMessage)
 
 MESSAGE_TYPES = (
     "take_control", "release_control", "heartbeat", "jog_step", "jog_start", "jog_release",
-    "hold", "resume", "stop", "emergency_stop",
+    "hold", "resume", "stop", "emergency_stop", "go_to_zero", "feed_override",
 )

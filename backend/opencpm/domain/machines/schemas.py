@@ -132,6 +132,8 @@ class MachineLive(BaseModel):
     can_run: bool
     firmware_version: str | None
     link_error: str | None
+    allowed_box: dict[str, float] | None = Field(
+        default=None, description="the box (work mm) every jog target is clamped to")
 
 
 class MachineOut(BaseModel):
