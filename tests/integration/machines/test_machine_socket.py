@@ -393,3 +393,47 @@ def test_jogs_are_clamped_to_the_patients_box_and_angles_follow_the_side(
     assert sock.command({"type": "go_to_zero", "feed": 600})["type"] == "ack"
     sock.wait_for("status", lambda m: m["state"] == "idle" and m["position"] == {"x": 0.0, "y": 0.0},
                   timeout=5.0)
+
+
+def test_emergency_stop_alarm_is_replayed_and_needs_unlock_and_rezero(
+    staff: Callable[..., Staff], sim_machine: Callable[..., int], server: LiveServer
+) -> None:
+    machine_id = sim_machine(time_factor=10.0)
+    alice = staff(Role.THERAPIST)
+    sock = alice.socket(machine_id, client="a")
+    sock.recv()
+    _take_control(sock)
+    sock.start_heartbeats()
+    _start_run(server, machine_id, alice.owner)
+    sock.wait_for("status", lambda m: m["state"] == "running" and m["position"]["y"] > 1.0)
+    assert sock.command({"type": "emergency_stop"})["type"] == "ack"
+    alarm = sock.wait_for("alarm", timeout=3.0)
+    assert alarm["code"] == 3 and "reset" in alarm["meaning"].lower()
+    finished = [m for m in sock.received if m["type"] == "program_finished"]
+    assert [m["outcome"] for m in finished] == ["emergency_stopped"]
+
+    # A client joining now sees the alarm, the lost position and who controls.
+    late = staff(Role.ADMIN).socket(machine_id).recv()["machine"]
+    assert late["state"] == "alarm" and late["last_alarm"]["code"] == 3
+    assert late["position_trusted"] is False and late["can_run"] is False
+    assert late["control"]["username"] == alice.username
+
+    # Another login session may not unlock it; the controller's own session may.
+    bob = staff(Role.THERAPIST)
+    refused = bob.http.post(f"/api/machines/{machine_id}/unlock")
+    assert refused.status_code == 409 and refused.json()["error"] == "not_controller"
+    assert alice.http.post(f"/api/machines/{machine_id}/unlock").status_code == 200
+    wait_until(lambda: server.manager.view(machine_id)["state"] == "idle")
+    try:
+        server.manager.run_program(machine_id, ["G1 X1 F100"], owner=alice.owner)
+    except Exception as error:  # noqa: BLE001
+        assert getattr(error, "kind", "") == "position_untrusted"
+    else:
+        raise AssertionError("a run after an emergency stop must wait for a re-zero")
+    live = alice.http.post(f"/api/machines/{machine_id}/zero").json()
+    assert live["position_trusted"] is True
+    wait_until(lambda: server.manager.view(machine_id)["can_run"])
+    with server.app.state.database.unit_of_work() as db:
+        actions = set(db.scalars(select(AuditEvent.action).where(
+            AuditEvent.target_id == str(machine_id))).all())
+    assert {"machine.emergency_stop", "machine.unlocked", "machine.zero_set"} <= actions
