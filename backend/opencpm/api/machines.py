@@ -17,12 +17,13 @@ from __future__ import annotations
 
 import asyncio
 import logging
-from collections.abc import AsyncIterator, Iterator
+from collections.abc import AsyncIterator, Callable, Iterator
 from contextlib import asynccontextmanager, contextmanager
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Depends, FastAPI, Path, status
 from fastapi.requests import HTTPConnection
+from sqlalchemy.orm import Session
 
 from opencpm.core.config import Settings
 from opencpm.core.db import Database
@@ -248,7 +249,7 @@ def update_machine(
 
 
 def _set_enabled(
-    machine_id: int, enabled: bool, actor: Actor, db: Any, manager: MachineManager
+    machine_id: int, enabled: bool, actor: Actor, db: Session, manager: MachineManager
 ) -> MachineOut:
     machine = service.set_enabled(db, machine_id, enabled, actor=actor)
     with device_errors():
@@ -278,9 +279,11 @@ def enable_machine(
 
 
 def _operate(
-    machine_id: int, action: str, operation: Any, *, auth: CurrentAuth, db: Any,
-    manager: MachineManager,
+    machine_id: int, action: str, operation: Callable[[int], None], *, auth: CurrentAuth,
+    db: Session, manager: MachineManager,
 ) -> MachineLive:
+    """Run one live operation on a registered machine, then record it (same unit of work:
+    a refused operation leaves no audit record)."""
     machine = service.get_machine(db, machine_id)
     with device_errors():
         operation(_managed(manager, machine))
