@@ -6,7 +6,9 @@ For two dense programs, streamed through a real pseudo-terminal to the GRBL simu
 preset: the published machine's settings) at time factor 1 (real time):
 
 - circle: a 50 mm diameter circle as 720 G1 segments (0.22 mm each) at F1000;
-- word: a word of letters traced by the big toe (the compiler's single-stroke font), F1000;
+- word: a word of letters traced by the big toe (the compiler's single-stroke font), F1000,
+  with every stroke split into 0.5 mm segments as a drawing tool for pen plotters writes it
+  (the papers' letter programs come from one);
 
 it prints (actual run time) / (planner-predicted time) for character counting and for
 send-and-wait side by side, twice: over the bare pty (no latency at all: GRBL's `ok` comes back
@@ -14,8 +16,8 @@ within a millisecond, so even send-and-wait keeps the planner fed), and through 
 real USB-serial link (`SerialLinkModel`: 115200 baud, 10 bits a byte, plus a fixed latency each
 way: 4 ms, and 16 ms, the default latency timer of FTDI adapters), where a round trip per line
 starves the planner once it gets longer than the time a short segment takes to run. Actual run time is the controller's `ProgramFinished.wall_s`: from
-the first byte sent to the `ok` of the closing `G4 P0.01` (GRBL answers a dwell only once the
-planner has drained), minus that 0.01 s dwell. The prediction is `motion.planner.simulate` with
+the first byte sent to the `ok` of the closing `G4 P0` (GRBL answers a dwell only once the
+planner has drained). The prediction is `motion.planner.simulate` with
 the same settings. Target: character counting within 2 % of the prediction. Send-and-wait is
 there for contrast: with one line in flight the planner never holds more than a block or two,
 so every short segment must be able to stop at its end.
@@ -51,10 +53,10 @@ from opencpm.motion.gcode import parse_program
 from opencpm.motion.geometry import Side, published_ankle_profile
 from opencpm.motion.movements import Routine
 from opencpm.motion.planner import simulate
+from opencpm.motion.toolpath import Linear
 
 RESULTS = Path(__file__).resolve().parent / "results" / "streaming.json"
 TARGET_RATIO_ERROR = 0.02
-DRAIN_DWELL_S = 0.01
 
 
 def circle_program(diameter: float = 50.0, segments: int = 720, feed: float = 1000.0) -> str:
@@ -67,14 +69,28 @@ def circle_program(diameter: float = 50.0, segments: int = 720, feed: float = 10
     return "\n".join(lines) + "\n"
 
 
-def word_program(text: str, feed: float) -> str:
+def word_program(text: str, feed: float, segment_mm: float = 0.5) -> str:
     profile = published_ankle_profile()
     routine = Routine.model_validate({
         "name": "benchmark word",
-        "movements": [{"type": "letters", "text": text, "reach_x": {"mm": 40}, "reach_y": {"mm": 20},
+        "movements": [{"type": "letters", "text": text, "reach_x": {"mm": 60}, "reach_y": {"mm": 30},
                        "feed": feed, "cycles": 1}],
     })
-    return compile_routine(routine, profile, Side.RIGHT).text
+    compiled = parse_program(compile_routine(routine, profile, Side.RIGHT).text)
+    lines = ["G21 G90 G17 G94"]
+    for move in compiled.moves:
+        if not isinstance(move, Linear):
+            continue
+        (x0, y0), (x1, y1) = move.start, move.end
+        if move.feed is None:
+            lines.append(f"G0 X{x1:.3f} Y{y1:.3f}")
+            continue
+        pieces = max(1, math.ceil(move.length / segment_mm))
+        for i in range(1, pieces + 1):
+            t = i / pieces
+            lines.append(f"G1 X{x0 + (x1 - x0) * t:.3f} Y{y0 + (y1 - y0) * t:.3f} F{feed:g}")
+    lines.append("M2")
+    return "\n".join(lines) + "\n"
 
 
 class SerialLinkModel:
@@ -163,7 +179,7 @@ def run_one(sim: Any, text: str, send_and_wait: bool, port: str | None = None) -
         controller.close()
     if finished is None or finished.outcome is not Outcome.COMPLETED:
         raise SystemExit(f"run failed: {finished}")
-    actual = finished.wall_s - DRAIN_DWELL_S
+    actual = finished.wall_s
     return {
         "mode": "send_and_wait" if send_and_wait else "character_counting",
         "lines": finished.lines_ok,

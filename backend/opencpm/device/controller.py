@@ -41,12 +41,22 @@ Safety rules this module owns (see ../shared/GRBL.md for the sender bugs they pr
 - `!` is sent only while GRBL is in Run/Jog; a clean stop is `!` -> wait for Hold:0 (from a
   report requested after the hold) -> 0x18, so the position is kept and no alarm is raised.
 - Jogs: every target is clamped to the allowed box (work coordinates) before it is sent; feed
-  capped; at most one unacknowledged jog line; 0x85 only after that line's `ok` (no ghost jog).
+  capped; at most one unacknowledged jog line (step jogs queue behind it); 0x85 only after
+  that line's `ok` (no ghost jog). `hold()` during a jog is that same cancel. Jogs stay allowed
+  while the position is untrusted (the operator jogs to neutral, then re-zeroes) but not while
+  a settings mismatch is unacknowledged (steps/mm wrong = every clamp wrong).
+- A hold during a run also goes out when the last report still said Idle but lines are in
+  GRBL's buffer: they would start moving otherwise (GRBL then suspends them in Hold:0).
+- No byte from GRBL for `silence_timeout_s` -> state `error` ("not answering") until it
+  answers again. Answers garbled on the wire are detected (GRBL idle, RX and planner empty,
+  lines still waiting) so a run never hangs: it ends as `error`, "cannot be verified".
+- `close()` holds a machine that is still running or jogging before letting go of the port.
 """
 
 from __future__ import annotations
 
 import math
+import re
 import threading
 import time
 from collections import deque
@@ -259,6 +269,7 @@ class Controller:
         self._link_broken: str | None = None
         self._link_error: str | None = None
         self._last_line_write = 0.0  # when a line (not a realtime byte) last went out
+        self._lost_suspect_since: float | None = None
         self._channel = LineChannel(DEFAULT_RX_SIZE)
         self._version: str | None = None
         self._planner_blocks = 15
@@ -1307,28 +1318,37 @@ class Controller:
             )
         if self._connected and self._jog is not None:
             self._pump_jog_locked()
-        if asked_at is not None and self._answers_lost(status, asked_at):
+        if asked_at is not None and self._answers_lost(status, asked_at, now):
             self._recover_lost_answers()
 
-    def _answers_lost(self, status: p.Status, asked_at: float) -> bool:
-        """True when lines are still waiting for an answer that can no longer come: a report
-        asked for well after the last line went out says GRBL is idle with its RX buffer and
-        planner empty, so every line was read and executed — their `ok`s were garbled on the
-        wire (line noise). Needs `Bf` in reports ($10 bit 1). A program's own dwell (G4) keeps
-        GRBL idle while it waits, so it disables the check."""
-        if self._channel.empty or status.state != "Idle" or asked_at - self._last_line_write < 0.3:
+    def _answers_lost(self, status: p.Status, asked_at: float, now: float) -> bool:
+        """True when lines are still waiting for an answer that can no longer come: reports
+        asked for after the last line went out keep saying GRBL is idle with its RX buffer and
+        planner empty, so every line was read and executed — their answers were garbled on
+        the wire (line noise). Needs `Bf` in reports ($10 bit 1). A dwell (G4 P) keeps GRBL
+        idle while it waits, so the condition must last longer than any dwell in flight."""
+        suspect = (
+            not self._channel.empty
+            and status.state == "Idle"
+            and asked_at > self._last_line_write
+            and status.rx_free is not None
+            and status.planner_free is not None
+            and status.rx_free >= self._channel.rx_size - 1
+            and status.planner_free >= self._planner_blocks
+        )
+        if not suspect:
+            self._lost_suspect_since = None
             return False
-        if status.rx_free is None or status.planner_free is None:
+        if self._lost_suspect_since is None:
+            self._lost_suspect_since = now
             return False
-        if status.rx_free < self._channel.rx_size - 1 or status.planner_free < self._planner_blocks:
-            return False
-        from .streamer import DRAIN_LINE
-
-        return not any("G4" in entry.text.upper() and entry.text != DRAIN_LINE for entry in self._channel.in_flight())
+        dwell = max((_dwell_seconds(e.text) for e in self._channel.in_flight()), default=0.0)
+        return now - self._lost_suspect_since > 0.5 + 1.1 * dwell
 
     def _recover_lost_answers(self) -> None:
         count = self._channel.count
         lost_run = any(isinstance(e.tag, StreamTag) for e in self._channel.in_flight())
+        self._lost_suspect_since = None
         self._fail_in_flight_locked("its answer was lost")
         reason = f"the controller's answer to {count} line(s) was lost on the wire (line noise?)"
         self._emit_locked(MessageEvent(text=reason, level="warning"))
@@ -1405,6 +1425,21 @@ def _compare_settings(expected: GrblSettings, actual: dict[int, float]) -> tuple
         if got is None or abs(got - value) > 5e-4 + 1e-6 * abs(value):
             differences.append(SettingDifference(number, names[number], value, got))
     return tuple(differences)
+
+
+_DWELL = re.compile(r"G0*4(?![0-9.]).*?P([0-9.]+)")
+
+
+def _dwell_seconds(line: str) -> float:
+    """The dwell a line asks for (G4 Pn), 0 for other lines; unreadable: a long one."""
+    text = line.replace(" ", "").upper()
+    if not re.search(r"G0*4(?![0-9.])", text):
+        return 0.0
+    match = _DWELL.search(text)
+    try:
+        return float(match.group(1)) if match else 0.0
+    except ValueError:
+        return 60.0
 
 
 def _positive_feed(feed: float, cap: float) -> float:

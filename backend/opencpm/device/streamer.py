@@ -21,7 +21,7 @@ Rules that the known senders break and this module keeps:
   stream stops for good (`ProgramStream.halt`): it is never restarted by itself.
 - Send-and-wait ("ping-pong", one line at a time) exists only for comparison.
 
-Completion: after the last program line a `G4 P0.01` dwell is sent; GRBL answers a dwell only
+Completion: after the last program line a `G4 P0` dwell is sent; GRBL answers a dwell only
 after its planner has drained, so that `ok` marks the moment the motion really ended.
 """
 
@@ -39,7 +39,9 @@ from .protocol import error_meaning
 
 DEFAULT_RX_SIZE = 128
 MAX_LINE_LENGTH = 80  # GRBL's line buffer (error:11 beyond)
-DRAIN_LINE = "G4P0.01"
+# GRBL answers a dwell only once its planner has drained (mc_dwell synchronises first); P0 adds
+# no wait of its own (GRBL dwells in whole 50 ms steps: P0.01 would cost 50 ms).
+DRAIN_LINE = "G4P0"
 
 _EEPROM_GCODE = re.compile(r"G0*10(?![0-9.])|G0*28\.1|G0*30\.1")
 
