@@ -256,6 +256,8 @@ async def machine_socket(
         user_id=principal.user_id,
         username=principal.username,
     )
+    # A tab coming back (reload) proves it is alive: that renews its lease if it holds one.
+    manager.heartbeat(machine_id, identity.key)
     connection = _Connection(websocket, manager, machine_id, principal, identity)
     # Subscribe before the snapshot, so that nothing between the two is lost (an event may
     # arrive twice: once folded into the snapshot, once as itself; both are idempotent).
