@@ -185,6 +185,7 @@ def _run_program(args: argparse.Namespace) -> int:
         if not controller.wait_connected(10.0):
             reason = controller.snapshot().link_error or "no answer"
             base["outcome"] = "not_connected"
+            base["violations"] = [{"line": 0, "message": f"cannot connect to {args.port}: {reason}", "code": "not_connected"}]
             return _emit(args, base, [f"error: cannot connect to {args.port}: {reason}"], EXIT_NO_CONNECTION)
         snap = controller.snapshot()
         if snap.settings_mismatch:

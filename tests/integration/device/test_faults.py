@@ -210,3 +210,25 @@ def test_a_garbled_ok_does_not_hang_the_run(make_sim, make_controller, wait_unti
     wait_until(lambda: controller.snapshot().state is ControllerState.IDLE, 3.0)
     controller.run_program(["G1X1F600", "G1X0"])  # the channel is consistent again
     assert controller.wait_for_program(10.0).outcome is Outcome.COMPLETED
+
+
+def test_link_lost_while_the_board_keeps_moving_is_stopped_on_reconnect(make_sim, make_controller, wait_until) -> None:
+    # The cable drops but the board keeps power: GRBL runs on, unheard, through what it has
+    # buffered. On reconnect the controller's soft reset stops it; nothing is resumed.
+    sim = make_sim(time_factor=1.0)
+    controller = make_controller(sim)
+    controller.run_program(["G1X60F600", "G1X0"], label="long stroke")
+    wait_until(lambda: sim.position[0] > 0.5, 5.0)
+    mark = controller.log.mark()
+    sim.faults.drop_connection(power_loss=False)
+    controller.log.wait_for(Disconnected, since=mark, timeout=5.0)
+    time.sleep(0.3)
+    assert not still(sim, 0.2), "the board runs on while unheard"
+    sim.faults.reconnect()
+    controller.log.wait_for(Connected, since=mark, timeout=15.0)
+    wait_until(lambda: still(sim, 0.3), 5.0)
+    assert still(sim, 0.8)
+    snap = controller.snapshot()
+    assert snap.state is ControllerState.ALARM  # reset in motion: ALARM:3
+    assert not snap.position_trusted and snap.last_program.outcome is Outcome.DISCONNECTED
+    assert sim.position[0] < 60.0
