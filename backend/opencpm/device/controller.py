@@ -652,6 +652,7 @@ class Controller:
         feed = _positive_feed(feed, self.jog_feed_cap)
         with self._lock:
             self._require_jog_allowed(continuous=False)
+            self._hold_reason = ""
             base = self._jog_base_locked()
             requested = (base[0] + dx, base[1] + dy)
             target = _snap_into(self.allowed_box(), requested)
@@ -674,6 +675,7 @@ class Controller:
         feed = _positive_feed(feed, self.jog_feed_cap)
         with self._lock:
             self._require_jog_allowed(continuous=True)
+            self._hold_reason = ""
             self._jog_target = self._jog_base_locked()
             self._jog = _ContinuousJog((dir_x / norm, dir_y / norm), feed)
             self._pump_jog_locked()
@@ -718,7 +720,7 @@ class Controller:
             if self._jog is not None or self._jog_cancel_pending:
                 raise InvalidState("a continuous jog is active: release it first")
             if continuous:
-                raise InvalidState("wait for the step jog to finish")
+                raise InvalidState("wait for the previous jog to finish")
             return
         if self._state is not S.IDLE:
             raise InvalidState(f"cannot jog: the machine is {self._state.value}")
@@ -1047,10 +1049,17 @@ class Controller:
         options: list[p.Options] = []
         version: list[p.Version] = []
         settings: dict[int, float] = {}
-        self._handshake_command("$I", collect=lambda m: (
-            options.append(m) if isinstance(m, p.Options) else version.append(m) if isinstance(m, p.Version) else None
-        ))
-        self._handshake_command("$$", collect=lambda m: settings.__setitem__(m.number, m.value) if isinstance(m, p.Setting) else None)
+
+        def collect(message: p.GrblMessage) -> None:
+            if isinstance(message, p.Options):
+                options.append(message)
+            elif isinstance(message, p.Version):
+                version.append(message)
+            elif isinstance(message, p.Setting):
+                settings[message.number] = message.value
+
+        self._handshake_command("$I", collect)  # [VER:...] [OPT:...,blocks,rx]
+        self._handshake_command("$$", collect)  # $N=V lines
         with self._lock:
             if options:
                 self._channel.rx_size = options[-1].rx_size
@@ -1058,7 +1067,10 @@ class Controller:
             if version:
                 self._version = version[-1].version
             self._settings = settings
-            self._mismatch = _compare_settings(self.profile.grbl, settings)
+            mismatch = _compare_settings(self.profile.grbl, settings)
+            if mismatch != self._mismatch:
+                self._settings_acknowledged = False  # an acknowledgement covers what was seen
+            self._mismatch = mismatch
             self._send_poll_locked(time.monotonic())
         # The first report tells the state (Idle, Alarm...) before anyone may command.
         self._wait_for(lambda: self._status is not None, COMMAND_TIMEOUT_S)
