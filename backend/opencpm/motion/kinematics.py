@@ -170,10 +170,11 @@ def joint_angles(x: float, y: float, profile: DeviceProfile, side: Side) -> dict
     return {
         "x_deg": x_deg,
         "y_deg": y_deg,
-        x_positive: max(x_deg, 0.0),
-        x_negative: max(-x_deg, 0.0),
-        y_movements.positive.value: max(y_deg, 0.0),
-        y_movements.negative.value: max(-y_deg, 0.0),
+        # 0.0 first: max() keeps the first of equal values, so the neutral angle is 0.0, not -0.0.
+        x_positive: max(0.0, x_deg),
+        x_negative: max(0.0, -x_deg),
+        y_movements.positive.value: max(0.0, y_deg),
+        y_movements.negative.value: max(0.0, -y_deg),
     }
 
 

@@ -197,3 +197,9 @@ def test_the_side_may_be_given_as_text_but_must_be_a_side(ankle: DeviceProfile) 
     assert joint_angles(-50, 0, ankle, "left")["abduction"] > 0  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="not a valid Side"):
         displacement_for(Movement.ABDUCTION, 10, ankle, "middle")  # type: ignore[arg-type]
+
+
+def test_joint_angles_at_neutral_are_plain_zeros(ankle: DeviceProfile) -> None:
+    # -0.0 would reach the browser as "-0" in JSON.
+    angles = joint_angles(0.0, 0.0, ankle, Side.RIGHT)
+    assert all(math.copysign(1.0, value) == 1.0 for value in angles.values()), angles
