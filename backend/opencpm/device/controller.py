@@ -106,7 +106,8 @@ S = ControllerState
 
 DEFAULT_JOG_FEED_CAP = 300.0  # mm/min: manual moves with a patient on the machine stay slow
 JOG_DT_S = 0.04  # length of one continuous-jog increment, in seconds of motion (jogging.md)
-BANNER_WAIT_S = 0.6  # an UNO prints its banner ~1 s after the DTR reset; others never do
+BANNER_WAIT_S = 0.3  # then a soft reset asks for one (an UNO's own, after DTR, may come later)
+BANNER_SETTLE_S = 0.1  # quiet time after a banner: a second one (boot + our reset) may follow
 RESET_BANNER_WAIT_S = 3.0
 COMMAND_TIMEOUT_S = 3.0
 SILENCE_TIMEOUT_S = 3.0  # no byte for this long while polling: "controller not answering"
@@ -1046,6 +1047,14 @@ class Controller:
                 self._write_locked(p.Realtime.SOFT_RESET)
             if not self._wait_for(self._banner_seen.is_set, RESET_BANNER_WAIT_S):
                 raise CommandFailed(f"no GRBL banner from {self._transport.resolved_port}")
+        # An UNO may print its boot banner and then answer our reset with a second one; a
+        # banner clears the lines in flight, so wait until they stop before sending $I.
+        while True:
+            self._banner_seen.clear()
+            with self._lock:
+                self._expected_reset = "connect"
+            if not self._wait_for(self._banner_seen.is_set, BANNER_SETTLE_S):
+                break
         options: list[p.Options] = []
         version: list[p.Version] = []
         settings: dict[int, float] = {}
