@@ -466,11 +466,14 @@ class Controller:
     ) -> None:
         """Stream a validated program (cleaned lines, e.g. `Toolpath.lines`). Returns at once;
         follow it with Progress / ProgramFinished events or `wait_for_program`."""
-        stream = ProgramStream(list(lines), line_numbers, trace, send_and_wait=send_and_wait, label=label)
+        stream = ProgramStream(
+            list(lines), line_numbers, trace, send_and_wait=send_and_wait, label=label, preamble=True
+        )
         if stream.lines_total == 0:
             raise ProgramRejected("the program has no lines to send")
         with self._lock:
             self._require_ready_to_move("run a program")
+            self._require_inside_allowed_box("run a program")
             stream.check_fits(self._channel.rx_size)
             self._start_run_locked(stream)
         self._dispatch_if_idle_thread()
@@ -711,6 +714,22 @@ class Controller:
             raise PositionUntrusted(
                 f"cannot {what}: the position is not trusted ({self._untrusted_reason}); "
                 "re-zero or confirm the position first"
+            )
+
+    def _require_inside_allowed_box(self, what: str) -> None:
+        """A program was proven from the workpiece zero, and its first move goes from wherever
+        the machine is: refuse to start from outside the allowed box (e.g. after the limits were
+        narrowed), where that first move would not be covered by the proof."""
+        work = self._tracker.work
+        if work is None:
+            raise PositionUntrusted(f"cannot {what}: no position reported yet")
+        box = self.allowed_box()
+        half_step = 0.5 / min(self.profile.grbl.steps_per_mm_x, self.profile.grbl.steps_per_mm_y)
+        if not box.contains(work[0], work[1], tolerance=half_step):
+            raise PositionUntrusted(
+                f"cannot {what}: the machine is at X{work[0]:.3f} Y{work[1]:.3f}, outside the "
+                f"allowed region (X {box.x_min:.1f}..{box.x_max:.1f}, Y {box.y_min:.1f}..{box.y_max:.1f} mm); "
+                "jog it back inside first"
             )
 
     def _require_jog_allowed(self, *, continuous: bool) -> None:

@@ -42,6 +42,13 @@ MAX_LINE_LENGTH = 80  # GRBL's line buffer (error:11 beyond)
 # GRBL answers a dwell only once its planner has drained (mc_dwell synchronises first); P0 adds
 # no wait of its own (GRBL dwells in whole 50 ms steps: P0.01 would cost 50 ms).
 DRAIN_LINE = "G4P0"
+# GRBL keeps its modal state (units, distance mode, plane, feed mode) from one program to the
+# next, and M2 does not reset the units: a program left in G20 or G91 would make the next one
+# move by different amounts than were checked. Every program run starts by restoring the modes
+# the limit proof assumes. Not counted in the program's lines, like the drain line.
+MODAL_PREAMBLE = "G17G21G90G94"
+_PREAMBLE_INDEX = -2
+_DRAIN_INDEX = -1
 
 _EEPROM_GCODE = re.compile(r"G0*10(?![0-9.])|G0*28\.1|G0*30\.1")
 
@@ -159,6 +166,7 @@ class ProgramStream:
     send_and_wait: bool = False
     label: str = ""
     drain: bool = True
+    preamble: bool = False  # the controller turns it on for program runs (MODAL_PREAMBLE)
     lines_sent: int = 0
     lines_acked: int = 0
     lines_ok: int = 0
@@ -168,6 +176,7 @@ class ProgramStream:
     completed: bool = False
     paused: bool = False  # a hold: send nothing until resumed
     _drain_sent: bool = False
+    _preamble_sent: bool = False
 
     def __post_init__(self) -> None:
         self.lines = [line.strip(" \t") for line in self.lines]
@@ -227,10 +236,12 @@ class ProgramStream:
     def _next(self) -> tuple[str, int] | None:
         if self.halted or self.completed or self.paused:
             return None
+        if self.preamble and not self._preamble_sent:
+            return MODAL_PREAMBLE, _PREAMBLE_INDEX
         if self.lines_sent < len(self.lines):
             return self.lines[self.lines_sent], self.lines_sent
         if self.drain and not self._drain_sent:
-            return DRAIN_LINE, -1
+            return DRAIN_LINE, _DRAIN_INDEX
         return None
 
     def pump(self, channel: LineChannel) -> list[SentLine]:
@@ -245,6 +256,8 @@ class ProgramStream:
             out.append(channel.sent(text, StreamTag(self, index), sync=sync))
             if index >= 0:
                 self.lines_sent += 1
+            elif index == _PREAMBLE_INDEX:
+                self._preamble_sent = True
             else:
                 self._drain_sent = True
         if not self.drain and self.lines_sent == len(self.lines) and self.lines_acked == len(self.lines):
@@ -255,7 +268,15 @@ class ProgramStream:
 
     def on_answer(self, tag: StreamTag, ok: bool, code: int | None = None) -> Answer:
         """An `ok` (ok=True) or `error:code` answered the line `tag` refers to."""
-        if tag.index < 0:
+        if tag.index == _PREAMBLE_INDEX:
+            if ok:
+                return Answer(tag.index, True)
+            err_code = code if code is not None else 0
+            error = LineError(0, err_code, error_meaning(err_code))
+            self.errors.append(error)
+            self.halt(f"error:{err_code} on the modal preamble {MODAL_PREAMBLE}: {error.message}")
+            return Answer(tag.index, False, error=error)
+        if tag.index == _DRAIN_INDEX:
             if ok and not self.halted:
                 self.completed = True
                 return Answer(-1, True, completed=True)

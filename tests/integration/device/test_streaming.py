@@ -7,7 +7,7 @@ import time
 
 import pytest
 
-from opencpm.device.errors import ProgramRejected
+from opencpm.device.errors import PositionUntrusted, ProgramRejected
 from opencpm.device.events import (
     ControllerState,
     ErrorEvent,
@@ -44,8 +44,9 @@ def test_2000_short_segments_every_line_acked_once_and_no_byte_lost(make_sim, ma
 
     acked = [e.lines_acked for e in controller.log.of(Progress) if e.label == "circle x5"]
     assert acked == list(range(0, 2001)), "each line acknowledged exactly once, in order"
-    # 2000 program lines plus the closing drain dwell; nothing sent twice, nothing lost.
-    assert sim.stats.lines_received - received_before == 2001
+    # 2000 program lines plus the modal preamble and the closing drain dwell; nothing sent
+    # twice, nothing lost.
+    assert sim.stats.lines_received - received_before == 2002
     assert sim.stats.lost_rx_bytes == 0
     assert sim.stats.max_rx_fill < 128
 
@@ -144,3 +145,33 @@ def test_feed_override_reaches_the_machine(make_sim, make_controller, wait_until
         controller.feed_override(500)
     controller.stop()
     assert controller.wait_for_program(10.0).outcome is Outcome.STOPPED
+
+
+def test_every_run_first_restores_the_modes_the_limit_proof_assumes(make_sim, make_controller, wait_until) -> None:
+    # GRBL keeps G20/G91 from one program to the next. Without the modal preamble the second
+    # program's "X10" would mean 10 inches further, 259 mm instead of 10 mm.
+    sim = make_sim(time_factor=40.0)
+    controller = make_controller(sim)
+    controller.run_program(["G1X5F600", "G91", "G20"], label="leaves G91 G20 behind")
+    assert controller.wait_for_program(10.0).outcome is Outcome.COMPLETED
+    controller.run_program(["G1X10F600"], label="absolute mm")
+    finished = controller.wait_for_program(10.0)
+    assert finished.outcome is Outcome.COMPLETED and finished.lines_total == 1
+    wait_until(lambda: controller.snapshot().state is ControllerState.IDLE, 5.0)
+    assert sim.position[:2] == (10.0, 0.0)
+
+
+def test_a_run_from_outside_the_allowed_box_is_refused_before_any_byte(make_sim, make_controller, wait_until) -> None:
+    from opencpm.motion.geometry import Box
+
+    sim = make_sim(time_factor=20.0)
+    controller = make_controller(sim)
+    controller.jog_step(6.0, 0.0, 300.0)
+    wait_until(lambda: controller.snapshot().state is ControllerState.IDLE and sim.position[0] > 5.9, 10.0)
+    wait_until(lambda: (controller.snapshot().work or (0, 0))[0] > 5.9, 2.0)
+    controller.set_allowed_box(Box(x_min=-5.0, x_max=5.0, y_min=-5.0, y_max=5.0))
+    received = sim.stats.lines_received
+    with pytest.raises(PositionUntrusted, match="outside the allowed region"):
+        controller.run_program(["G1X0Y0F300"])
+    time.sleep(0.1)
+    assert sim.stats.lines_received == received

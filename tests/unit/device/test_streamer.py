@@ -7,6 +7,7 @@ import pytest
 from opencpm.device.errors import ProgramRejected
 from opencpm.device.streamer import (
     DRAIN_LINE,
+    MODAL_PREAMBLE,
     LineChannel,
     ProgramStream,
     StreamTag,
@@ -208,3 +209,22 @@ def test_stream_tags_identify_their_stream() -> None:
     a = ProgramStream(["G1X1F100"])
     sent = a.pump(channel)
     assert isinstance(sent[0].tag, StreamTag) and sent[0].tag.stream is a and sent[0].tag.index == 0
+
+
+def test_the_modal_preamble_goes_first_and_is_not_counted_as_a_program_line() -> None:
+    channel = LineChannel()
+    stream = ProgramStream(["G1X1F100"], [7], preamble=True)
+    sent = stream.pump(channel)
+    assert [line.text for line in sent] == [MODAL_PREAMBLE, "G1X1F100", "G4P0"]
+    assert stream.lines_total == 1 and stream.lines_sent == 1
+    stream.on_answer(sent[0].tag, ok=True)
+    assert stream.progress() == (0, 1, None, None)
+
+
+def test_an_error_on_the_modal_preamble_halts_the_stream() -> None:
+    channel = LineChannel()
+    stream = ProgramStream(["G1X1F100"], preamble=True)
+    sent = stream.pump(channel)
+    answer = stream.on_answer(sent[0].tag, ok=False, code=20)
+    assert stream.halted and answer.error is not None and answer.error.line == 0
+    assert "modal preamble" in stream.halt_reason
