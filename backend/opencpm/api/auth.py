@@ -13,7 +13,7 @@ from opencpm.domain.users import service
 from opencpm.domain.users.models import User, UserSession
 from opencpm.domain.users.schemas import LoginRequest, SessionInfo, UserOut
 
-from .deps import CurrentAuth, PasswordsDep, SessionDep, SettingsDep, client_ip
+from .deps import CurrentAuth, DatabaseDep, PasswordsDep, SessionDep, SettingsDep, client_ip
 
 router = APIRouter(prefix="/api/auth", tags=["auth"])
 
@@ -50,6 +50,7 @@ def login(
     request: Request,
     response: Response,
     db: SessionDep,
+    database: DatabaseDep,
     settings: SettingsDep,
     passwords: PasswordsDep,
 ) -> SessionInfo | JSONResponse:
@@ -57,6 +58,9 @@ def login(
         db, settings, passwords,
         username=body.username, password=body.password,
         ip_address=client_ip(request), user_agent=request.headers.get("user-agent"),
+        # The attempt is counted in its own short transaction, committed before the password
+        # is checked, so parallel requests see each other's attempts.
+        attempt_scope=database.unit_of_work,
     )
     if isinstance(outcome, service.LoginFailure):
         # Returned, not raised: the failure counter and the audit record must be committed.

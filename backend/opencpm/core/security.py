@@ -1,6 +1,9 @@
 """Password hashing, session tokens and CSRF tokens.
 
 - Passwords: Argon2id (argon2-cffi) with costs from the settings; verification never raises.
+  At most `argon2_max_concurrency` hashes run at once (a bounded semaphore): each one takes
+  `argon2_memory_cost_kib` of RAM, so a flood of parallel logins queues instead of exhausting
+  memory.
 - Session tokens: 256 random bits in the cookie; the database keeps only an HMAC-SHA256 of the
   token keyed with the secret key, so neither a database dump nor the key alone opens a session.
 - CSRF: a signed double-submit token. The token is an HMAC of the session token under a
@@ -14,7 +17,8 @@ from __future__ import annotations
 import hashlib
 import hmac
 import secrets
-from dataclasses import dataclass
+import threading
+from dataclasses import dataclass, field
 
 from argon2 import PasswordHasher, Type
 from argon2.exceptions import InvalidHashError, VerificationError, VerifyMismatchError
@@ -36,21 +40,29 @@ def make_password_hasher(settings: Settings) -> PasswordHasher:
 
 @dataclass(frozen=True)
 class Passwords:
-    """Hash and verify passwords with one configured hasher."""
+    """Hash and verify passwords with one configured hasher, a bounded number at a time."""
 
     hasher: PasswordHasher
+    # Shared by every request of the app: Argon2 is memory-hard by design, so concurrency, not
+    # the request rate, decides how much RAM logins take.
+    slots: threading.BoundedSemaphore = field(
+        default_factory=lambda: threading.BoundedSemaphore(2), compare=False
+    )
 
     @classmethod
     def from_settings(cls, settings: Settings) -> Passwords:
-        return cls(make_password_hasher(settings))
+        return cls(make_password_hasher(settings),
+                   threading.BoundedSemaphore(settings.argon2_max_concurrency))
 
     def hash(self, password: str) -> str:
-        return self.hasher.hash(password)
+        with self.slots:
+            return self.hasher.hash(password)
 
     def verify(self, password_hash: str, password: str) -> bool:
         """True when `password` matches; False for a mismatch or a malformed stored hash."""
         try:
-            return self.hasher.verify(password_hash, password)
+            with self.slots:
+                return self.hasher.verify(password_hash, password)
         except (VerifyMismatchError, VerificationError, InvalidHashError):
             return False
 

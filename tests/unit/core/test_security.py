@@ -2,9 +2,15 @@
 
 from __future__ import annotations
 
+import dataclasses
 import re
+import threading
+import time
+from concurrent.futures import ThreadPoolExecutor
+from typing import Literal
 
 import pytest
+from argon2 import PasswordHasher
 
 from opencpm.core.config import Settings
 from opencpm.core.security import (
@@ -78,3 +84,42 @@ def test_generated_passwords_avoid_ambiguous_characters(length: int) -> None:
     password = generate_password(length)
     assert len(password) == length
     assert not set(password) & set("0O1lI")
+
+
+class _TrackingHasher(PasswordHasher):
+    """A real (cheap) Argon2id hasher that records how many verifications overlap."""
+
+    def __init__(self) -> None:
+        super().__init__(time_cost=1, memory_cost=64, parallelism=1)
+        self._lock = threading.Lock()
+        self.active = 0
+        self.peak = 0
+
+    def verify(self, hash: str | bytes, password: str | bytes) -> Literal[True]:
+        with self._lock:
+            self.active += 1
+            self.peak = max(self.peak, self.active)
+        try:
+            time.sleep(0.02)  # the memory-hard part, stretched so that calls overlap
+            return super().verify(hash, password)
+        finally:
+            with self._lock:
+                self.active -= 1
+
+
+@pytest.mark.parametrize("cap", [1, 2, 3])
+def test_at_most_the_configured_number_of_hashes_run_at_once(cap: int) -> None:
+    """80 parallel logins must not mean 80 x 64 MiB of Argon2 memory (defect D4)."""
+    configured = Passwords.from_settings(settings(argon2_max_concurrency=cap))
+    tracking = _TrackingHasher()
+    passwords = dataclasses.replace(configured, hasher=tracking)  # keeps the semaphore
+    encoded = passwords.hash("s3cret-password")
+    with ThreadPoolExecutor(max_workers=12) as pool:
+        results = list(pool.map(lambda _: passwords.verify(encoded, "s3cret-password"),
+                                range(12)))
+    assert all(results)
+    assert tracking.peak == cap
+
+
+def test_the_default_cap_is_two() -> None:
+    assert settings().argon2_max_concurrency == 2

@@ -7,10 +7,16 @@ commit the failure counter and the audit record before answering 401/429.
 
 from __future__ import annotations
 
+import logging
+from collections.abc import Callable
+from contextlib import AbstractContextManager, nullcontext
 from dataclasses import dataclass
-from datetime import datetime, timedelta
+from datetime import UTC, datetime, timedelta
+from typing import Any
 
-from sqlalchemy import func, select, update
+from sqlalchemy import and_, case, delete, func, literal, or_, select, update
+from sqlalchemy.dialects.postgresql import insert as postgresql_insert
+from sqlalchemy.dialects.sqlite import insert as sqlite_insert
 from sqlalchemy.orm import Session
 
 from opencpm.core.config import Settings
@@ -26,6 +32,8 @@ from opencpm.domain.audit.service import Actor, AuditAction, record
 
 from .models import LoginThrottle, Role, User, UserSession
 from .schemas import UserCreate, UserUpdate
+
+log = logging.getLogger(__name__)
 
 INVALID_CREDENTIALS = "invalid username or password"
 
@@ -207,6 +215,70 @@ def _dummy_hash(passwords: Passwords) -> str:
     return _dummy_hashes[key]
 
 
+AttemptScope = Callable[[], AbstractContextManager[Session]]
+"""Opens the (short) transaction in which a login attempt is reserved, e.g.
+`database.unit_of_work`. It must commit on exit: the reservation has to be visible to every
+concurrent login *before* the slow password check starts."""
+
+
+@dataclass(frozen=True)
+class AttemptReservation:
+    """The result of counting one login attempt against a username's throttle row."""
+
+    attempt: int  # this attempt's number within the current window (1 = first)
+    locked_until: datetime | None  # set when the name was already locked
+
+
+def reserve_login_attempt(
+    db: Session, policy: SessionPolicy, key: str, *, now: datetime
+) -> AttemptReservation:
+    """Count an attempt for `key` in one atomic statement, before the password is checked.
+
+    `INSERT ... ON CONFLICT DO UPDATE ... RETURNING` increments in the database, so parallel
+    attempts each get their own number (a read-modify-write in Python let 40 parallel requests
+    all read "0 failures") and the first insert of a new name can never race into a unique
+    violation. A locked name is not counted further. A lock that has run out, or a window
+    whose first failure is too old, starts over at 1. Works on SQLite >= 3.35 and PostgreSQL.
+    """
+    table = LoginThrottle.__table__
+    dialect = db.get_bind().dialect.name
+    if dialect == "postgresql":
+        insert: Any = postgresql_insert
+    elif dialect == "sqlite":
+        insert = sqlite_insert
+    else:  # pragma: no cover - the project supports exactly these two
+        raise RuntimeError(f"login throttling does not support the {dialect} dialect")
+    c = table.c
+    moment = literal(now, type_=c.first_failure_at.type)  # typed: stored like the column
+    locked = and_(c.locked_until.is_not(None), c.locked_until > now)
+    stale = or_(c.locked_until.is_not(None), c.first_failure_at < now - policy.failure_window)
+    statement = (
+        insert(table)
+        .values(username=key, failures=1, first_failure_at=now, last_failure_at=now,
+                locked_until=None)
+        .on_conflict_do_update(
+            index_elements=[c.username],
+            set_={
+                # Every SET expression sees the row as it was before this statement.
+                "failures": case((locked, c.failures), (stale, 1), else_=c.failures + 1),
+                "first_failure_at": case((locked, c.first_failure_at), (stale, moment),
+                                         else_=c.first_failure_at),
+                "locked_until": case((locked, c.locked_until), else_=None),
+                "last_failure_at": now,
+            },
+        )
+        .returning(c.failures, c.locked_until)
+    )
+    row = db.execute(statement).one()
+    # RETURNING bypasses the ORM type on some drivers: make sure the moment is aware UTC.
+    locked_until = row.locked_until
+    if locked_until is not None and locked_until.tzinfo is None:
+        locked_until = locked_until.replace(tzinfo=UTC)
+    if locked_until is not None and locked_until <= now:
+        locked_until = None
+    return AttemptReservation(attempt=int(row.failures), locked_until=locked_until)
+
+
 def login(
     db: Session,
     settings: Settings,
@@ -217,20 +289,25 @@ def login(
     ip_address: str | None = None,
     user_agent: str | None = None,
     now: datetime | None = None,
+    attempt_scope: AttemptScope | None = None,
 ) -> LoginSuccess | LoginFailure:
+    """Check a username and password; at most `login_max_failures` checks per window.
+
+    The attempt is reserved first (in `attempt_scope`, committed at once; default: `db`
+    itself, which is correct but holds the throttle row's lock until `db` commits), so that
+    concurrent requests cannot all squeeze in before the counter reaches the limit. A success
+    clears the counter; a failure that reaches the limit locks the name for `lockout`.
+    """
     now = now or utcnow()
     policy = SessionPolicy.from_settings(settings)
     key = normalize_username(username)[:64]
     anonymous = Actor(user_id=None, username=key, ip_address=ip_address)
 
-    throttle = db.get(LoginThrottle, key)
-    if throttle is not None and throttle.locked_until is not None and throttle.locked_until > now:
-        retry = max(1, int((throttle.locked_until - now).total_seconds() + 0.999))
-        record(db, AuditAction.LOGIN_BLOCKED, actor=anonymous, target_type="user",
-               detail={"retry_after_s": retry})
-        return LoginFailure(
-            TooManyRequests("too many failed logins; try again later", retry_after_s=retry)
-        )
+    with (attempt_scope() if attempt_scope is not None else nullcontext(db)) as attempts_db:
+        reservation = reserve_login_attempt(attempts_db, policy, key, now=now)
+
+    if reservation.locked_until is not None or reservation.attempt > policy.max_failures:
+        return _refuse_throttled(db, policy, key, anonymous, reservation, now)
 
     user = find_user(db, key)
     if user is None:
@@ -240,10 +317,9 @@ def login(
         ok = passwords.verify(user.password_hash, password) and user.is_active
 
     if not ok or user is None:
-        return _register_failure(db, policy, throttle, key, anonymous, user, now)
+        return _register_failure(db, policy, key, anonymous, user, reservation.attempt, now)
 
-    if throttle is not None:
-        db.delete(throttle)
+    db.execute(delete(LoginThrottle).where(LoginThrottle.username == key))
     if passwords.needs_rehash(user.password_hash):
         user.password_hash = passwords.hash(password)
     token = new_token()
@@ -263,40 +339,79 @@ def login(
     return LoginSuccess(user=user, session=session, token=token)
 
 
+def _refuse_throttled(
+    db: Session,
+    policy: SessionPolicy,
+    key: str,
+    actor: Actor,
+    reservation: AttemptReservation,
+    now: datetime,
+) -> LoginFailure:
+    """A locked name, or an attempt past the limit whose predecessors are still being checked
+    (concurrent requests): refused without looking at the password."""
+    locked_until = reservation.locked_until
+    if locked_until is None:
+        # Past the limit but not locked yet (the attempt that reached the limit has not
+        # finished): lock now, so the name stays refused whatever that attempt's outcome.
+        locked_until = now + policy.lockout
+        db.execute(
+            update(LoginThrottle)
+            .where(LoginThrottle.username == key, LoginThrottle.locked_until.is_(None))
+            .values(locked_until=locked_until)
+        )
+    retry = max(1, int((locked_until - now).total_seconds() + 0.999))
+    record(db, AuditAction.LOGIN_BLOCKED, actor=actor, target_type="user",
+           detail={"retry_after_s": retry, "attempt": reservation.attempt})
+    db.flush()
+    return LoginFailure(
+        TooManyRequests("too many failed logins; try again later", retry_after_s=retry)
+    )
+
+
 def _register_failure(
     db: Session,
     policy: SessionPolicy,
-    throttle: LoginThrottle | None,
     key: str,
     actor: Actor,
     user: User | None,
+    attempt: int,
     now: datetime,
 ) -> LoginFailure:
-    if throttle is None:
-        throttle = LoginThrottle(username=key, failures=0, first_failure_at=now,
-                                 last_failure_at=now)
-        db.add(throttle)
-    elif now - throttle.first_failure_at > policy.failure_window or throttle.locked_until:
-        # Old failures (or a lock that has run out) no longer count.
-        throttle.failures = 0
-        throttle.first_failure_at = now
-        throttle.locked_until = None
-    throttle.failures += 1
-    throttle.last_failure_at = now
     reason = "unknown_user" if user is None else (
         "inactive" if not user.is_active else "wrong_password"
     )
-    record(db, AuditAction.LOGIN_FAILED, actor=actor, target_type="user",
-           target_id=None if user is None else user.id,
-           detail={"reason": reason, "failures": throttle.failures})
-    if throttle.failures >= policy.max_failures:
-        throttle.locked_until = now + policy.lockout
+    target_id = None if user is None else user.id
+    record(db, AuditAction.LOGIN_FAILED, actor=actor, target_type="user", target_id=target_id,
+           detail={"reason": reason, "failures": attempt})
+    if attempt >= policy.max_failures:
+        db.execute(
+            update(LoginThrottle)
+            .where(LoginThrottle.username == key)
+            .values(locked_until=now + policy.lockout)
+        )
         record(db, AuditAction.LOGIN_LOCKED, actor=actor, target_type="user",
-               target_id=None if user is None else user.id,
-               detail={"failures": throttle.failures,
+               target_id=target_id,
+               detail={"failures": attempt,
                        "locked_for_s": int(policy.lockout.total_seconds())})
+        # Operators watch logs, not only the audit table. Never log the password.
+        log.warning("login locked for %r from %s after %d failed attempts (for %d s)",
+                    key, actor.ip_address or "unknown address", attempt,
+                    int(policy.lockout.total_seconds()))
+    _prune_throttles(db, policy, keep=key, now=now)
     db.flush()
     return LoginFailure(Unauthorized(INVALID_CREDENTIALS))
+
+
+def _prune_throttles(db: Session, policy: SessionPolicy, *, keep: str, now: datetime) -> None:
+    """Forget counters that no longer count: window over and no lock in force. Without this,
+    every name ever tried (most of them unknown) would keep a row forever."""
+    db.execute(
+        delete(LoginThrottle).where(
+            LoginThrottle.username != keep,
+            LoginThrottle.first_failure_at < now - policy.failure_window,
+            or_(LoginThrottle.locked_until.is_(None), LoginThrottle.locked_until <= now),
+        )
+    )
 
 
 def resolve_session(
