@@ -107,3 +107,30 @@ def test_invalid_values_are_refused(field: str, value: object) -> None:
 def test_empty_admin_password_means_generate() -> None:
     assert make(admin_password="").admin_password is None
     assert make(admin_username=" Boss ").admin_username == "boss"
+
+
+def test_every_setting_is_defined_once() -> None:
+    """A second definition silently replaces the first one's bounds (defect D10)."""
+    import ast
+    import inspect
+
+    from opencpm.core import config
+
+    tree = ast.parse(inspect.getsource(config))
+    settings_class = next(node for node in tree.body
+                          if isinstance(node, ast.ClassDef) and node.name == "Settings")
+    names = [node.target.id for node in settings_class.body
+             if isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name)]
+    duplicates = sorted({name for name in names if names.count(name) > 1})
+    assert duplicates == []
+
+
+def test_machine_settings_keep_the_names_and_bounds_the_device_layer_uses() -> None:
+    settings = make()
+    assert settings.machines_auto_connect is True
+    assert settings.machine_poll_hz == 10.0
+    assert settings.machine_lease_timeout_s == 0.75
+    for bad in ({"machine_poll_hz": 0.5}, {"machine_poll_hz": 25},
+                {"machine_lease_timeout_s": 0.1}, {"machine_lease_timeout_s": 11}):
+        with pytest.raises(ValidationError):
+            make(**bad)
