@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-from datetime import datetime
+from datetime import UTC, datetime
 from typing import Annotated
 
 from fastapi import APIRouter, Query
-from pydantic import StringConstraints
+from pydantic import AfterValidator, StringConstraints
 
 from opencpm.core.validation import MAX_DB_INT, SingleLine
 from opencpm.domain.audit.schemas import AuditEventOut, AuditPage
@@ -19,6 +19,23 @@ router = APIRouter(prefix="/api/audit", tags=["audit"])
 Filter = Annotated[str, StringConstraints(max_length=64), SingleLine]
 
 
+def _representable_in_utc(moment: datetime | None) -> datetime | None:
+    """Timestamps are compared in UTC; 0001-01-01T00:00+14:00 or 9999-12-31T23:59-14:00 have
+    no UTC equivalent in Python's datetime range and would otherwise fail in the database
+    layer as a 500. Naive moments are taken as UTC."""
+    if moment is None:
+        return None
+    if moment.tzinfo is None:
+        moment = moment.replace(tzinfo=UTC)
+    try:
+        return moment.astimezone(UTC)
+    except (OverflowError, ValueError):
+        raise ValueError("must be a moment between year 1 and 9999 in UTC") from None
+
+
+Moment = Annotated[datetime, AfterValidator(_representable_in_utc)]
+
+
 @router.get("", response_model=AuditPage)
 def list_audit_events(
     _admin: AdminUser,
@@ -27,8 +44,8 @@ def list_audit_events(
     actor_id: Annotated[int | None, Query(ge=1, le=MAX_DB_INT)] = None,
     target_type: Filter | None = None,
     target_id: Filter | None = None,
-    since: datetime | None = None,
-    until: datetime | None = None,
+    since: Moment | None = None,
+    until: Moment | None = None,
     limit: Annotated[int, Query(ge=1, le=500)] = 50,
     offset: Annotated[int, Query(ge=0, le=10_000_000)] = 0,
 ) -> AuditPage:

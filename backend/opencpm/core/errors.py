@@ -201,7 +201,7 @@ def install_error_handlers(app: FastAPI) -> None:
         # Validation should catch bad input before the database does; these are the last line
         # (a uniqueness race between two requests, a value the schema refuses, the database
         # being unreachable). Never a 500 with a driver message.
-        from sqlalchemy.exc import DataError, IntegrityError, OperationalError
+        from sqlalchemy.exc import DataError, IntegrityError, OperationalError, StatementError
 
         if isinstance(exc, IntegrityError):
             status, kind, detail = 409, "conflict", "the change conflicts with existing data"
@@ -209,6 +209,12 @@ def install_error_handlers(app: FastAPI) -> None:
             status, kind, detail = 422, "validation_failed", "a value is invalid for storage"
         elif isinstance(exc, OperationalError):
             status, kind, detail = 503, "unavailable", "the database is unavailable"
+        elif isinstance(exc, StatementError) and isinstance(exc.orig, (ValueError,
+                                                                       OverflowError)):
+            # A column type refused a value while binding it (e.g. a moment outside the UTC
+            # range, a naive datetime): the input was bad, not the server.
+            status, kind = 422, "validation_failed"
+            detail = "a value cannot be stored or compared"
         else:
             return await on_unexpected(request, exc)
         log.warning("%s on %s %s: %s", type(exc).__name__, request.method, request.url.path,

@@ -70,3 +70,29 @@ def test_no_endpoint_changes_the_trail(make_user: MakeUser, login: Login) -> Non
     admin = login(make_user("admin"))
     for method in ("POST", "PUT", "PATCH", "DELETE"):
         assert admin.request(method, "/api/audit", json={}).status_code == 405
+
+
+@pytest.mark.parametrize(("name", "value"), [
+    ("since", "0001-01-01T00:00:00+14:00"),
+    ("until", "9999-12-31T23:59:59-14:00"),
+])
+def test_filter_moments_outside_the_utc_range_are_a_422_naming_the_field(
+    make_user: MakeUser, login: Login, name: str, value: str
+) -> None:
+    admin = login(make_user("admin"))
+    response = admin.get("/api/audit", params={name: value})
+    assert response.status_code == 422, response.text
+    body = response.json()
+    assert body["error"] == "validation_failed"
+    assert [d["field"] for d in body["detail"]] == [f"query.{name}"]
+
+
+def test_filter_moments_at_the_edges_of_the_range_still_work(
+    make_user: MakeUser, login: Login
+) -> None:
+    admin = login(make_user("admin"))
+    response = admin.get("/api/audit", params={"since": "0001-01-01T00:00:00-14:00",
+                                               "until": "9999-12-31T23:59:59+14:00"})
+    assert response.status_code == 200, response.text
+    naive = admin.get("/api/audit", params={"until": "2000-01-01T00:00:00"})
+    assert naive.status_code == 200 and naive.json()["total"] == 0

@@ -74,3 +74,33 @@ def test_app_errors_map_to_status_and_shape(failing_app: FastAPI, client: TestCl
     assert response.status_code == status and response.json() == body
     if kind == "throttle":
         assert response.headers["retry-after"] == "7"
+
+
+@pytest.fixture
+def binding_app(app: FastAPI) -> FastAPI:
+    """Routes whose query parameter reaches a column type that refuses it while binding."""
+    from datetime import datetime, timedelta, timezone
+
+    from opencpm.domain.audit.models import AuditEvent
+
+    @app.get("/api/test/bind/{case}")
+    def bind(case: str, db: SessionDep) -> dict[str, int]:
+        moments = {
+            "overflow": datetime(1, 1, 1, tzinfo=timezone(timedelta(hours=14))),
+            "naive": datetime(2020, 1, 1),
+        }
+        rows = db.scalars(select(AuditEvent).where(AuditEvent.at >= moments[case])).all()
+        return {"rows": len(rows)}
+
+    return app
+
+
+@pytest.mark.parametrize("case", ["overflow", "naive"])
+def test_a_value_a_column_type_refuses_is_a_422_not_a_500(
+    binding_app: FastAPI, case: str
+) -> None:
+    with TestClient(binding_app, raise_server_exceptions=False) as quiet:
+        response = quiet.get(f"/api/test/bind/{case}")
+    assert response.status_code == 422, response.text
+    assert response.json() == {"error": "validation_failed",
+                               "detail": "a value cannot be stored or compared"}
