@@ -38,7 +38,17 @@ import re
 import struct
 from dataclasses import dataclass, field
 
-from opencpm.motion.toolpath import Arc, Diagnostic, Dwell, Linear, Move, Pause, Point, Toolpath
+from opencpm.motion.toolpath import (
+    Arc,
+    Diagnostic,
+    Dwell,
+    Linear,
+    Move,
+    Pause,
+    Point,
+    Toolpath,
+    raw_angular_travel,
+)
 
 MM_PER_INCH = 25.4
 _FLOAT32 = struct.Struct("<f")
@@ -52,6 +62,23 @@ MAX_ABS_VALUE = 1_000_000.0
 ARC_RADIUS_TOLERANCE_MM = 0.005
 ARC_RADIUS_TOLERANCE_REL = 0.001
 ARC_RADIUS_ERROR_MAX_MM = 0.5
+# The longest dwell (G4 P, seconds) a program may ask for. A CPM session holds a position for
+# seconds, at most a few minutes (a sustain at the end of a stroke, a rest between movements);
+# ten minutes is already far beyond any published protocol, and a longer wait is a program
+# error (P in milliseconds, as some controllers read it) that would freeze the session.
+# The movement library's MAX_DWELL_S is the same bound.
+MAX_DWELL_S = 600.0
+# No arc on a CPM table needs a radius beyond a metre (the published tables travel about
+# 370 x 320 mm; the envelope check refuses anything beyond the machine's own travel diagonal).
+# Bounding it here keeps GRBL's chord count (and the planner's work) small for any program.
+MAX_ARC_RADIUS_MM = 1000.0
+# An arc whose end differs from its start but whose travel is this close to 0 (or a full turn)
+# may run on GRBL as a sliver or as a full circle: its firmware computes in 32-bit floats, and
+# mc_arc's full-circle test (`ARC_ANGULAR_TRAVEL_EPSILON`, 5e-7 rad) can go either way. Such
+# an arc is refused. Ten times the firmware's epsilon in angle, and in length 0.1 um more than
+# the float rounding of any coordinate on the table (ulp 3e-5 mm at 300 mm).
+AMBIGUOUS_ARC_TRAVEL_RAD = 5e-6
+AMBIGUOUS_ARC_CHORD_MM = 1e-4
 
 # The parser assumes GRBL's power-up modes, but GRBL keeps its modal state from one program to
 # the next (a program that ended in G20 or G91 leaves it set, and M2 does not reset units).
@@ -488,6 +515,13 @@ def _execute(number: int, words: tuple[_Word, ...], state: _ModalState) -> list[
         seconds = values["P"].value
         if seconds < 0:
             raise _LineError("bad_dwell", f"{values['P'].source}: a dwell time cannot be negative")
+        if seconds > MAX_DWELL_S:
+            raise _LineError(
+                "bad_dwell",
+                f"{values['P'].source}: a dwell of {format_number(seconds)} s is longer than "
+                f"the {format_number(MAX_DWELL_S)} s (10 minutes) a program may wait; "
+                "P is in seconds (G4 P1.5 waits 1.5 s)",
+            )
     elif "P" in values:
         raise _LineError("unused_word", f"{values['P'].source}: P is only used with G4 (dwell)")
 
@@ -534,6 +568,7 @@ def _execute(number: int, words: tuple[_Word, ...], state: _ModalState) -> list[
                 "point, e.g. G2 X0 Y0 I10",
             )
         center = _arc_center(values, start, target, motion == 2, scale)
+        _check_arc_travel(start, target, center)
         moves.append(Arc(number, start, target, center, motion == 2, feed))
 
     # The whole line is valid: commit it to the modal state.
@@ -623,6 +658,31 @@ def _arc_center(
             f"from the centre, the end {format_number(end_radius)} mm",
         )
     return center
+
+
+def _check_arc_travel(start: Point, target: Point, center: Point) -> None:
+    """Refuse an arc GRBL could run as a sliver or as a full circle (see
+    AMBIGUOUS_ARC_TRAVEL_RAD) and an arc far larger than any CPM table."""
+    radius = math.hypot(start[0] - center[0], start[1] - center[1])
+    if radius > MAX_ARC_RADIUS_MM:
+        raise _LineError(
+            "arc_radius",
+            f"the arc's radius of {format_number(radius)} mm is larger than any CPM machine "
+            f"needs (at most {format_number(MAX_ARC_RADIUS_MM)} mm); use G1 for a nearly "
+            "straight move",
+        )
+    if start == target:
+        return  # a full circle, on GRBL too: its travel is exactly 0 before the turn is added
+    chord = math.hypot(target[0] - start[0], target[1] - start[1])
+    travel = raw_angular_travel(start, target, center)
+    if chord < AMBIGUOUS_ARC_CHORD_MM or abs(travel) < AMBIGUOUS_ARC_TRAVEL_RAD:
+        raise _LineError(
+            "arc_ambiguous",
+            f"the arc ends only {chord:.2g} mm from where it starts"
+            f" ({abs(travel):.2g} rad): GRBL may run it as a tiny arc or as a full circle of "
+            f"radius {format_number(radius)} mm; for a full circle end it exactly at its start, "
+            "for a tiny move use G1",
+        )
 
 
 def _f32(value: float) -> float:

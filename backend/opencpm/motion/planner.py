@@ -66,16 +66,30 @@ from collections import deque
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 
+from opencpm.motion.arcs import N_ARC_CORRECTION, arc_points, arc_segment_count
 from opencpm.motion.geometry import Box, DeviceProfile, GrblSettings, Side
 from opencpm.motion.kinematics import joint_angles
-from opencpm.motion.toolpath import Arc, Diagnostic, Dwell, Linear, Move, Pause, Point, Toolpath
+from opencpm.motion.toolpath import (
+    ARC_ANGULAR_TRAVEL_EPSILON,
+    Arc,
+    Diagnostic,
+    Dwell,
+    Linear,
+    Move,
+    Pause,
+    Point,
+    Toolpath,
+)
+
+__all__ = [
+    "ARC_ANGULAR_TRAVEL_EPSILON", "N_ARC_CORRECTION", "PausePoint", "PlannedBlock", "Simulation",
+    "arc_points", "arc_segment_count", "grbl_dwell_seconds", "junction_speed", "simulate",
+]
 
 # GRBL 1.1 compile-time constants (config.h, planner.h, nuts_bolts.h), stock values.
 GRBL_PLANNER_BLOCKS = 15  # BLOCK_BUFFER_SIZE 16, one slot always kept empty: `[OPT:V,15,128]`
 MINIMUM_JUNCTION_SPEED_MM_MIN = 0.0
 MINIMUM_FEED_RATE_MM_MIN = 1.0
-N_ARC_CORRECTION = 12
-ARC_ANGULAR_TRAVEL_EPSILON = 5e-7  # radians
 DWELL_TIME_STEP_S = 0.050
 SOME_LARGE_VALUE = 1.0e38
 # junction_cos_theta thresholds for "straight on" and "full reversal" (planner.c).
@@ -209,57 +223,6 @@ class Simulation:
             point.update(joint_angles(x, y, profile, side))
             out.append(point)
         return out
-
-
-def arc_segment_count(arc: Arc, arc_tolerance: float) -> int:
-    """How many straight lines GRBL's `mc_arc` turns `arc` into (at least 1)."""
-    return len(arc_points(arc, arc_tolerance))
-
-
-def arc_points(arc: Arc, arc_tolerance: float) -> list[Point]:
-    """The end points of the chords GRBL's `mc_arc` traces for `arc`, in order; the last one is
-    the arc's end point. Same formula and same rotation arithmetic as the firmware (in double
-    instead of single precision)."""
-    x0, y0 = arc.start
-    cx, cy = arc.center
-    off_x, off_y = cx - x0, cy - y0  # the I, J offsets
-    r0, r1 = -off_x, -off_y  # radius vector from the centre to the current point
-    rt0, rt1 = arc.end[0] - cx, arc.end[1] - cy
-    travel = math.atan2(r0 * rt1 - r1 * rt0, r0 * rt0 + r1 * rt1)
-    if arc.clockwise:
-        if travel >= -ARC_ANGULAR_TRAVEL_EPSILON:
-            travel -= 2 * math.pi
-    elif travel <= ARC_ANGULAR_TRAVEL_EPSILON:
-        travel += 2 * math.pi
-    radius = math.hypot(off_x, off_y)
-    chord_limit = arc_tolerance * (2 * radius - arc_tolerance)
-    # A radius below half the tolerance gives sqrt(<0) = NaN on the firmware: no segmentation.
-    segments = 0
-    if chord_limit > 0:
-        segments = math.floor(abs(0.5 * travel * radius) / math.sqrt(chord_limit))
-    points: list[Point] = []
-    if segments > 0:
-        theta = travel / segments
-        # Third-order small-angle rotation, as mc_arc computes it.
-        cos_t = 2.0 - theta * theta
-        sin_t = theta * 0.16666667 * (cos_t + 4.0)
-        cos_t *= 0.5
-        count = 0
-        for i in range(1, segments):
-            if count < N_ARC_CORRECTION:
-                r_i = r0 * sin_t + r1 * cos_t
-                r0 = r0 * cos_t - r1 * sin_t
-                r1 = r_i
-                count += 1
-            else:  # exact correction from the initial radius vector
-                cos_i = math.cos(i * theta)
-                sin_i = math.sin(i * theta)
-                r0 = -off_x * cos_i + off_y * sin_i
-                r1 = -off_x * sin_i - off_y * cos_i
-                count = 0
-            points.append((cx + r0, cy + r1))
-    points.append(arc.end)
-    return points
 
 
 def grbl_dwell_seconds(seconds: float) -> float:

@@ -18,6 +18,31 @@ Point = tuple[float, float]
 ARC_ANGULAR_TRAVEL_EPSILON = 5e-7
 
 
+def raw_angular_travel(start: Point, end: Point, center: Point) -> float:
+    """mc_arc's `atan2(r0*rt1 - r1*rt0, r0*rt0 + r1*rt1)`: the angle from the radius vector of
+    the start to that of the end, in (-pi, pi]. Unlike atan2(end) - atan2(start) it has no seam
+    on the -X side of the centre: it is 0 only where start and end directions coincide."""
+    r0, r1 = start[0] - center[0], start[1] - center[1]
+    rt0, rt1 = end[0] - center[0], end[1] - center[1]
+    return math.atan2(r0 * rt1 - r1 * rt0, r0 * rt0 + r1 * rt1)
+
+
+def grbl_angular_travel(start: Point, end: Point, center: Point, clockwise: bool) -> float:
+    """The signed angle GRBL 1.1's mc_arc sweeps (motion_control.c): the raw travel, then for
+    CW `if (angular_travel >= -ARC_ANGULAR_TRAVEL_EPSILON) angular_travel -= 2*M_PI` and for
+    CCW `if (angular_travel <= ARC_ANGULAR_TRAVEL_EPSILON) angular_travel += 2*M_PI`.
+
+    The single implementation of that rule: `Arc.sweep`, the envelope and the planner's chord
+    points all go through it."""
+    travel = raw_angular_travel(start, end, center)
+    if clockwise:
+        if travel >= -ARC_ANGULAR_TRAVEL_EPSILON:
+            travel -= 2 * math.pi
+    elif travel <= ARC_ANGULAR_TRAVEL_EPSILON:
+        travel += 2 * math.pi
+    return travel
+
+
 @dataclass(frozen=True, slots=True)
 class Linear:
     """A straight move. `feed` is the requested feed in mm/min; None means a rapid (G0),
@@ -54,19 +79,18 @@ class Arc:
         return math.hypot(self.start[0] - self.center[0], self.start[1] - self.center[1])
 
     @property
+    def raw_travel(self) -> float:
+        """atan2(cross, dot) of the radius vectors to the start and the end, in (-pi, pi]:
+        the angle GRBL's mc_arc starts from, before deciding the direction and full turns."""
+        return raw_angular_travel(self.start, self.end, self.center)
+
+    @property
     def sweep(self) -> float:
-        """Signed swept angle in radians: negative clockwise, positive counter-clockwise,
-        +-2*pi for a full circle. As in GRBL's mc_arc, an end within ARC_ANGULAR_TRAVEL_EPSILON
-        of the start (or short of it, against the direction) means a full turn."""
-        a0 = math.atan2(self.start[1] - self.center[1], self.start[0] - self.center[0])
-        a1 = math.atan2(self.end[1] - self.center[1], self.end[0] - self.center[0])
-        delta = a1 - a0
-        if self.clockwise:
-            if delta >= -ARC_ANGULAR_TRAVEL_EPSILON:
-                delta -= 2 * math.pi
-        elif delta <= ARC_ANGULAR_TRAVEL_EPSILON:
-            delta += 2 * math.pi
-        return delta
+        """Signed swept angle in radians (negative clockwise, positive counter-clockwise,
+        +-2*pi for a full circle), computed exactly as GRBL's mc_arc does (see
+        `grbl_angular_travel`). Envelope and planner both use it, so they agree by construction
+        on which arcs are full circles."""
+        return grbl_angular_travel(self.start, self.end, self.center, self.clockwise)
 
     @property
     def length(self) -> float:

@@ -271,6 +271,16 @@ def test_empty_program() -> None:
         ("G2 X10 R5 I5 F100", 1, "unused_word", "line 1: give an arc either R or I/J, not both"),
         ("G4", 1, "missing_p", "line 1: G4 (dwell) needs P, the time in seconds"),
         ("G4 P-1", 1, "bad_dwell", "line 1: P-1: a dwell time cannot be negative"),
+        ("G4 P999999", 1, "bad_dwell", "line 1: P999999: a dwell of 999999 s is longer than the 600 s"),
+        ("G4 P600.001", 1, "bad_dwell", "line 1: P600.001: a dwell of 600.001 s is longer"),
+        ("G1 X10 Y-0.001 F300\nG2 X10 Y0 I3000 J0.001", 2, "arc_radius",
+         "line 2: the arc's radius of 3000 mm is larger than any CPM machine needs"),
+        # start and end straddle the -X side of the centre: a sliver, or on GRBL a full circle
+        ("G1 X100 Y-0.00006 F1000\nG2 X100 Y0.00006 I300 J0.00006", 2, "arc_ambiguous",
+         "line 2: the arc ends only 0.00012 mm from where it starts"),
+        ("G1 X10 F100\nG3 X10 Y0.00005 I-5", 2, "arc_ambiguous", "line 2: the arc ends only"),
+        # 0.002 mm apart at 999 mm radius: 2e-6 rad, too close to GRBL's full-circle epsilon
+        ("G1 X1 F100\nG2 X1 Y0.002 I999", 2, "arc_ambiguous", "line 2: the arc ends only 0.002 mm"),
         ("N-1 G0 X1", 1, "bad_line_number", "line 1: N-1: a line number must be a whole number"),
         ("N1.5 G0 X1", 1, "bad_line_number", "line 1: N1.5: a line number must be a whole number"),
         ("N10000000 G0", 1, "bad_line_number", "line 1: N10000000: a line number"),
@@ -286,6 +296,19 @@ def test_error_classes(program: str, line: int, code: str, message: str) -> None
     got_line, got_code, got_message = only_error(program)
     assert (got_line, got_code) == (line, code)
     assert got_message.startswith(message), got_message
+
+
+def test_a_600_second_dwell_is_the_longest_accepted() -> None:
+    toolpath = parse_program("G4 P600")
+    assert toolpath.ok and toolpath.moves[0].seconds == 600
+
+
+def test_clear_slivers_and_exact_full_circles_are_accepted() -> None:
+    # 0.5 um apart on a 50 mm radius: 1e-5 rad, twenty times GRBL's epsilon: a sliver both ways
+    sliver = parse_program("G2 X0 Y0.0005 I50 F300")
+    assert sliver.ok and abs(sliver.moves[0].sweep) < 2e-5
+    circle = parse_program("G2 X0 Y0 I50 F300")
+    assert circle.ok and circle.moves[0].sweep == pytest.approx(-2 * math.pi)
 
 
 def test_radius_error_explains_the_smallest_radius() -> None:
