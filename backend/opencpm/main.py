@@ -27,6 +27,7 @@ from starlette.staticfiles import StaticFiles
 from starlette.types import Scope
 
 from opencpm import __version__
+from opencpm.core.body_limit import RequestBodyLimit
 from opencpm.core.config import Settings, get_settings
 from opencpm.core.db import Database
 from opencpm.core.errors import install_error_handlers
@@ -75,6 +76,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.database = Database.from_settings(settings)
     app.state.passwords = Passwords.from_settings(settings)
     install_error_handlers(app)
+    # Before anything reads a body (FastAPI parses JSON before authentication runs).
+    app.add_middleware(RequestBodyLimit, max_bytes=settings.max_request_body_bytes)
     for module in modules:
         app.include_router(module.router)
     _mount_frontend(app, settings)
