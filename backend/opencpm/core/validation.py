@@ -10,7 +10,7 @@ from __future__ import annotations
 import re
 from typing import Annotated
 
-from pydantic import AfterValidator, Field
+from pydantic import AfterValidator, Field, Strict
 
 _CONTROL_EXCEPT_WHITESPACE = re.compile(r"[\x00-\x08\x0b\x0c\x0e-\x1f\x7f]")
 _ANY_CONTROL = re.compile(r"[\x00-\x1f\x7f]")
@@ -37,5 +37,7 @@ SingleLine = AfterValidator(single_line)
 FreeText = AfterValidator(no_control_characters)
 """Notes: newlines and tabs allowed, NUL and other control characters not."""
 
-RecordId = Annotated[int, Field(ge=1, le=MAX_DB_INT)]
-"""A primary-key value as accepted in paths, query strings and bodies."""
+RecordId = Annotated[int, Strict(), Field(ge=1, le=MAX_DB_INT)]
+"""A primary-key value in a JSON body: a JSON integer only. Strict, because the lax int
+would take `true` as id 1 (and "7" or 7.0 as 7), silently linking the wrong record.
+(Paths and query strings arrive as text; they use `Path(ge=1, le=MAX_DB_INT)`/`Query(...)`.)"""

@@ -46,6 +46,10 @@ def _assert_error_shape(response: Any, status: int) -> None:
     ({**VALID, "therapist_id": "seven"}, "body.therapist_id"),
     ({**VALID, "therapist_id": 2**40}, "body.therapist_id"),                    # beyond INTEGER
     ({**VALID, "therapist_id": 0}, "body.therapist_id"),
+    ({**VALID, "therapist_id": True}, "body.therapist_id"),                     # bool is not 1
+    ({**VALID, "user_id": True}, "body.user_id"),
+    ({**VALID, "therapist_id": "1"}, "body.therapist_id"),                      # strict: no text
+    ({**VALID, "therapist_id": 1.0}, "body.therapist_id"),                      # nor floats
     ({**VALID, "is_vip": True}, "body.is_vip"),                                 # unknown field
 ])
 def test_invalid_patient_bodies_name_the_field(staff: TestClient, body: dict[str, Any],
@@ -54,6 +58,14 @@ def test_invalid_patient_bodies_name_the_field(staff: TestClient, body: dict[str
     _assert_error_shape(response, 422)
     assert response.json()["error"] == "validation_failed"
     assert field in _fields(response)
+
+
+def test_id_fields_of_a_patient_update_are_strict_too(staff: TestClient) -> None:
+    patient_id = staff.post("/api/patients", json=VALID).json()["id"]
+    for value in (True, False, "1"):
+        response = staff.patch(f"/api/patients/{patient_id}", json={"therapist_id": value})
+        _assert_error_shape(response, 422)
+        assert _fields(response) == {"body.therapist_id"}
 
 
 def test_notes_may_have_newlines_and_tabs(staff: TestClient) -> None:
