@@ -2,15 +2,22 @@
 
 from __future__ import annotations
 
+import threading
+import time
 from collections.abc import Callable
 from typing import Any
 
 from fastapi.testclient import TestClient
+from sqlalchemy import select
 
 from opencpm.core.db import Database
+from opencpm.core.errors import Conflict
 from opencpm.core.security import Passwords
-from opencpm.domain.users.models import Role
-from opencpm.domain.users.service import ensure_admin, find_user
+from opencpm.domain.audit.models import AuditEvent
+from opencpm.domain.audit.service import Actor
+from opencpm.domain.users.models import Role, User
+from opencpm.domain.users.schemas import UserUpdate
+from opencpm.domain.users.service import ensure_admin, find_user, get_user, update_user
 
 MakeUser = Callable[..., Any]
 Login = Callable[..., TestClient]
@@ -90,3 +97,57 @@ def test_bootstrap_uses_the_given_password(db: Database, settings: Any,
     response = client.post("/api/auth/login", json={"username": "chief",
                                                     "password": "from-the-environment"})
     assert response.status_code == 200 and response.json()["user"]["role"] == "admin"
+
+
+def test_bootstrap_promotion_ends_the_sessions_of_the_promoted_account(
+    db: Database, settings: Any, make_user: MakeUser, login: Login
+) -> None:
+    """An existing non-admin account named like the admin is made the admin (D6): its open
+    sessions, opened with the old role and password, must end."""
+    old = make_user("therapist", username="admin")
+    session = login(old)
+    assert session.get("/api/auth/me").status_code == 200
+    with db.unit_of_work() as s:
+        assert ensure_admin(s, Passwords.from_settings(settings), username="admin",
+                            password="the-new-admin-password") is None
+    assert session.get("/api/auth/me").status_code == 401
+    with db.unit_of_work() as s:
+        revoked = s.scalars(select(AuditEvent).where(
+            AuditEvent.action == "auth.sessions_revoked")).one()
+        assert revoked.detail == {"revoked": 1, "reason": "bootstrap"}
+
+
+def test_two_admins_demoting_each_other_at_once_leave_one_admin(
+    db: Database, settings: Any, make_user: MakeUser
+) -> None:
+    """Check-then-write race on the last admin (D7): the first demotion holds its
+    transaction open while the second runs; the second must be refused once the first
+    commits, not succeed on a stale count."""
+    first, second = make_user("admin"), make_user("admin")
+    passwords = Passwords.from_settings(settings)
+    outcome: dict[str, Any] = {}
+    started = threading.Event()
+
+    def demote_second() -> None:
+        try:
+            with db.unit_of_work() as s:
+                started.set()
+                update_user(s, passwords, get_user(s, second.id), UserUpdate(role=Role.THERAPIST),
+                            actor=Actor.SYSTEM)
+            outcome["second"] = "committed"
+        except Conflict as exc:
+            outcome["second"] = exc.detail
+
+    with db.unit_of_work() as s:
+        update_user(s, passwords, get_user(s, first.id), UserUpdate(role=Role.THERAPIST),
+                    actor=Actor.SYSTEM)
+        worker = threading.Thread(target=demote_second)
+        worker.start()
+        started.wait(5)
+        time.sleep(0.3)  # let the second demotion reach its check while we still hold ours
+    worker.join(30)
+    assert outcome == {"second": "this is the last active administrator"}
+    with db.unit_of_work() as s:
+        admins = s.scalars(select(User.id).where(User.role == Role.ADMIN,
+                                                 User.is_active.is_(True))).all()
+    assert admins == [second.id]

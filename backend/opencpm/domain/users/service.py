@@ -14,7 +14,7 @@ from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
 from typing import Any
 
-from sqlalchemy import and_, case, delete, func, literal, or_, select, update
+from sqlalchemy import and_, case, delete, literal, or_, select, update
 from sqlalchemy.dialects.postgresql import insert as postgresql_insert
 from sqlalchemy.dialects.sqlite import insert as sqlite_insert
 from sqlalchemy.orm import Session
@@ -95,6 +95,7 @@ def update_user(
     if data.full_name is not None and data.full_name != user.full_name:
         user.full_name = data.full_name
         changed.append("full_name")
+    was_active_admin = user.role is Role.ADMIN and user.is_active
     if data.role is not None and data.role != user.role:
         _keep_one_admin(db, user, leaving=user.role is Role.ADMIN)
         user.role = data.role
@@ -104,6 +105,13 @@ def update_user(
             _keep_one_admin(db, user, leaving=user.role is Role.ADMIN)
         user.is_active = data.is_active
         changed.append("is_active")
+    if was_active_admin and not (user.role is Role.ADMIN and user.is_active):
+        # Check again once our change is written. On SQLite the flush takes the database's
+        # write lock, so a concurrent demotion has either committed (and is seen here) or
+        # waits for us; on PostgreSQL `_keep_one_admin` locked the admin rows.
+        db.flush()
+        if not any_active_admin(db):
+            raise Conflict("this is the last active administrator")
     if data.password is not None:
         user.password_hash = passwords.hash(data.password)
         changed.append("password")
@@ -122,12 +130,18 @@ def update_user(
 def _keep_one_admin(db: Session, user: User, *, leaving: bool) -> None:
     if not leaving:
         return
-    others = db.scalar(
-        select(func.count()).select_from(User).where(
-            User.role == Role.ADMIN, User.is_active.is_(True), User.id != user.id
-        )
-    )
-    if not others:
+    # FOR UPDATE (PostgreSQL; SQLite ignores it and relies on the re-check after the flush in
+    # `update_user`): two requests demoting the last two admins at once would otherwise each
+    # see the other still in office and both succeed. The second now waits for the first to
+    # commit and then sees it gone. Rows locked in id order, so two such requests cannot
+    # deadlock.
+    admins = db.scalars(
+        select(User.id)
+        .where(User.role == Role.ADMIN, User.is_active.is_(True))
+        .order_by(User.id)
+        .with_for_update()
+    ).all()
+    if not [admin_id for admin_id in admins if admin_id != user.id]:
         raise Conflict("this is the last active administrator")
 
 
@@ -154,6 +168,8 @@ def ensure_admin(
         existing.role = Role.ADMIN
         existing.is_active = True
         existing.password_hash = passwords.hash(password or generated or "")
+        # Sessions opened under the old role (and old password) must not carry admin rights.
+        revoke_user_sessions(db, existing, reason="bootstrap", actor=Actor.SYSTEM)
         record(
             db, AuditAction.USER_UPDATED, actor=Actor.SYSTEM, target_type="user",
             target_id=existing.id, detail={"changed": ["role", "is_active", "password"],
