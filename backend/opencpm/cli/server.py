@@ -18,6 +18,9 @@ if TYPE_CHECKING:
     from opencpm.core.config import Settings
 
 ROLES = ("admin", "therapist", "patient")
+DEMO_PASSWORD = "demo-password"
+"""Demo accounts' password in development mode only: in production it would be a known
+password on real accounts, so seed-demo then requires --password."""
 
 
 def register(commands: argparse._SubParsersAction) -> None:
@@ -63,8 +66,9 @@ def register(commands: argparse._SubParsersAction) -> None:
     seed = commands.add_parser(
         "seed-demo", help="add a demo therapist, patient login and patients (idempotent)"
     )
-    seed.add_argument("--password", default="demo-password",
-                      help="password for the demo accounts (default: demo-password)")
+    seed.add_argument("--password", default=None,
+                      help=f"password for the demo accounts (default in development mode: "
+                           f"{DEMO_PASSWORD}; required in production)")
     seed.set_defaults(handler=_guarded(_seed_demo))
 
 
@@ -126,27 +130,38 @@ def _migrate(args: argparse.Namespace, settings: Settings) -> int:
 
 
 def _ensure_admin(settings: Settings) -> None:
+    """First-run bootstrap, and a line that says what actually happened: an existing admin
+    means nothing changed, and OPENCPM_ADMIN_PASSWORD (if set) was not used."""
     from opencpm.core.db import Database
     from opencpm.core.security import Passwords
-    from opencpm.domain.users.service import ensure_admin
+    from opencpm.domain.users.service import any_active_admin, ensure_admin, find_user
 
+    username = settings.admin_username
     database = Database.from_settings(settings)
     try:
         given = settings.admin_password.get_secret_value() if settings.admin_password else None
         with database.unit_of_work() as db:
+            admin_existed = any_active_admin(db)
+            account_existed = find_user(db, username) is not None
             generated = ensure_admin(db, Passwords.from_settings(settings),
-                                     username=settings.admin_username, password=given)
+                                     username=username, password=given)
     finally:
         database.dispose()
+    if admin_existed:
+        if given:
+            print("an active administrator already exists: OPENCPM_ADMIN_PASSWORD was ignored "
+                  "(use `opencpm set-password` to change a password)")
+        return
+    what = (f"Made the existing account '{username}' the administrator (its sessions ended)"
+            if account_existed else f"Created the administrator account '{username}'")
     if generated:
         _print_once(
-            f"Created the administrator account '{settings.admin_username}'.",
+            f"{what}.",
             f"Password: {generated}",
             "It is shown only this once: write it down, then change it after logging in.",
         )
-    elif given:
-        print(f"administrator '{settings.admin_username}' is available "
-              "(password from OPENCPM_ADMIN_PASSWORD)")
+    else:
+        print(f"{what}, with the password from OPENCPM_ADMIN_PASSWORD.")
 
 
 def _ensure_default_machines(settings: Settings) -> None:
@@ -282,6 +297,13 @@ def _seed_demo(args: argparse.Namespace, settings: Settings) -> int:
     from opencpm.domain.users.schemas import UserCreate
     from opencpm.domain.users.service import create_user, find_user
 
+    password = args.password
+    if password is None:
+        if not settings.is_development:
+            print("opencpm: seed-demo in production needs --password (the development default "
+                  "would give real accounts a well-known password)", file=sys.stderr)
+            return 2
+        password = DEMO_PASSWORD
     _migrate_to_head(settings)
     _ensure_admin(settings)
     passwords = Passwords.from_settings(settings)
@@ -293,7 +315,7 @@ def _seed_demo(args: argparse.Namespace, settings: Settings) -> int:
                 user = find_user(db, username)
                 if user is None:
                     user = create_user(db, passwords, UserCreate(
-                        username=username, password=args.password, role=role,
+                        username=username, password=password, role=role,
                         full_name=full_name))
                     created.append(f"{role.value} '{username}'")
                 return user
@@ -315,5 +337,5 @@ def _seed_demo(args: argparse.Namespace, settings: Settings) -> int:
                 )
     finally:
         database.dispose()
-    print(f"created {', '.join(created)} (password: {args.password}) and 2 demo patients")
+    print(f"created {', '.join(created)} (password: {password}) and 2 demo patients")
     return 0

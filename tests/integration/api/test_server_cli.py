@@ -132,6 +132,52 @@ def test_seed_demo_is_idempotent(cli_env: dict[str, str],
     assert "demo data already present" in capsys.readouterr().out
 
 
+PRODUCTION = {"OPENCPM_ENVIRONMENT": "production",
+              "OPENCPM_SECRET_KEY": "a-production-secret-key-of-enough-length-0123"}
+
+
+def test_seed_demo_refuses_the_default_password_in_production(
+    cli_env: dict[str, str], capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    for name, value in PRODUCTION.items():
+        monkeypatch.setenv(name, value)
+    assert main(["seed-demo"]) == 2
+    captured = capsys.readouterr()
+    assert "needs --password" in captured.err and "Traceback" not in captured.err
+    assert "created" not in captured.out.lower()
+    assert current_revision(cli_env["OPENCPM_DATABASE_URL"]) is None  # nothing touched
+    assert main(["seed-demo", "--password", "a-chosen-demo-password"]) == 0
+    assert "(password: a-chosen-demo-password)" in capsys.readouterr().out
+
+
+def test_bootstrap_says_when_the_admin_password_variable_was_used_or_ignored(
+    cli_env: dict[str, str], capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setenv("OPENCPM_ADMIN_PASSWORD", "from-the-environment")
+    assert main(["seed-demo", "--password", "demo-password"]) == 0
+    out = capsys.readouterr().out
+    assert ("Created the administrator account 'admin', with the password from "
+            "OPENCPM_ADMIN_PASSWORD.") in out
+    # Run again with another value: the admin exists, so the variable is not used.
+    monkeypatch.setenv("OPENCPM_ADMIN_PASSWORD", "a-different-password")
+    assert main(["seed-demo"]) == 0
+    out = capsys.readouterr().out
+    assert "already exists: OPENCPM_ADMIN_PASSWORD was ignored" in out
+    assert "is available" not in out and "Created" not in out
+
+
+def test_bootstrap_reports_promoting_an_existing_account(
+    cli_env: dict[str, str], capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert main(["create-user", "--username", "admin", "--role", "therapist",
+                 "--password", "a-therapist-password"]) == 0
+    capsys.readouterr()
+    assert main(["seed-demo"]) == 0
+    out = capsys.readouterr().out
+    assert "Made the existing account 'admin' the administrator (its sessions ended)." in out
+    assert re.search(r"Password: \S{16,}", out)
+
+
 def _free_port() -> int:
     with socket.socket() as sock:
         sock.bind(("127.0.0.1", 0))
