@@ -25,6 +25,19 @@ the arc's chord points to the nearest step, at most half a step (0.02 mm) off th
 The same rules apply to custom programs, which are re-emitted from their parsed form. No line
 carries more than 3 decimals or a Z word.
 
+Arcs at the edge. GRBL rounds an arc's chord points (`arcs.arc_points`) to the nearest step, so
+an arc that touches a limit could carry the motors up to half a step past it. When the arc
+itself is inside the allowed box but its chord points in steps are not, the compiler writes
+the arc as the very chords GRBL would cut (G1 lines), each put on the step grid inside the box:
+the same path, provably inside. Arcs in the middle of the box stay G2/G3.
+
+Arcs that rounding would change. Rounding an arc's end and centre to microns must not change
+what it does: a 0.5 um sliver `G2 X0 Y0.0005 I50` would become `G2 X0 Y0 I50`, a full
+100 mm circle. If the written arc's sweep differs from the intended one (a full circle appears
+or disappears, the direction flips, or the arc's length changes by more than
+ARC_SWEEP_TOLERANCE_MM), an arc shorter than ARC_AS_LINE_MM is written as a G1 to its end, and
+any other is refused with its source line.
+
 `compile_and_prove` parses its own output with the same parser every program goes through and
 runs the envelope check on it; a program with any violation is never returned, only
 `RoutineRejected` with messages that name the line, the movement, the angle and the limit.
@@ -37,8 +50,9 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 
 from opencpm.motion import envelope, gcode
+from opencpm.motion.arcs import arc_points, reached_positions
 from opencpm.motion.envelope import CheckResult, PatientLimits
-from opencpm.motion.geometry import DeviceProfile, Side
+from opencpm.motion.geometry import Box, DeviceProfile, Side
 from opencpm.motion.movements import (
     ArcStep,
     HoldStep,
@@ -52,13 +66,19 @@ from opencpm.motion.movements import (
     describe,
     steps_for,
 )
-from opencpm.motion.toolpath import Diagnostic, Point, Toolpath
+from opencpm.motion.toolpath import Arc, Diagnostic, Point, Toolpath, grbl_angular_travel
 
 PREAMBLE = "G21 G90 G17 G94"
 TO_ZERO = "G0 X0 Y0"
 PROGRAM_END = "M2"
 MAX_PROGRAM_LINES = 250_000
 MAX_LINE_CHARS = 79  # GRBL's line buffer (80 bytes including the terminator)
+# Rounding an arc's end and centre to microns may change its length along the circle by a few
+# microns at most; anything more means rounding changed the arc's meaning.
+ARC_SWEEP_TOLERANCE_MM = 0.005
+# An arc this short (along its path) is written as a straight G1 when rounding would change it:
+# it deviates from its chord by far less than a motor step.
+ARC_AS_LINE_MM = 0.01
 
 
 @dataclass(frozen=True, slots=True)
@@ -186,7 +206,7 @@ def compile_routine(
     fitted into it); whether the result respects them is `compile_and_prove`'s job. Raises
     CompileError for a routine that cannot be made on this machine."""
     allowed = envelope.allowed_box(profile, side, limits)
-    writer = _Writer(profile)
+    writer = _Writer(profile, allowed)
     writer.emit(PREAMBLE, _entry(None, None, None, None, Phase.PREAMBLE))
     writer.emit(TO_ZERO, _entry(None, None, None, None, Phase.PREAMBLE))
     errors: list[RoutineDiagnostic] = []
@@ -411,12 +431,16 @@ class _Writer:
     """Accumulates lines and trace entries, tracking the commanded position in whole
     micrometres so that "did this axis move" and zero-length moves are judged exactly."""
 
-    def __init__(self, profile: DeviceProfile) -> None:
+    def __init__(self, profile: DeviceProfile, allowed: Box) -> None:
         self.profile = profile
+        self.allowed = allowed
         self.lines: list[str] = []
         self.trace: list[TraceEntry] = []
         self.position: tuple[int, int] = (0, 0)  # micrometres
+        self.intended: Point = (0.0, 0.0)  # where the movement meant to be, unrounded (mm)
         self._step_um = (1000.0 / profile.grbl.steps_per_mm_x, 1000.0 / profile.grbl.steps_per_mm_y)
+        self._spm = (float(profile.grbl.steps_per_mm_x), float(profile.grbl.steps_per_mm_y))
+        self._on_grid_for_arcs = False  # an arc was written as chords: so are the next ones
 
     def emit(self, line: str, entry: TraceEntry) -> None:
         if len(line) > MAX_LINE_CHARS:
@@ -464,7 +488,17 @@ class _Writer:
         for i, step in enumerate(steps):
             entry = _entry(index, spec.type, step.cycle, step.stroke, step.phase)
             if isinstance(step, LineStep):
-                leads_into_arc = i + 1 < len(steps) and isinstance(steps[i + 1], ArcStep)
+                self._on_grid_for_arcs = False
+                following = steps[i + 1] if i + 1 < len(steps) else None
+                leads_into_arc = isinstance(following, ArcStep)
+                if isinstance(following, ArcStep):
+                    # An arc is written with micron end points (GRBL's error:33 check), unless
+                    # it grazes a limit: then it becomes chords on the step grid, and so does
+                    # the move leading to it.
+                    start = self.quantise(step.to, fine=True)
+                    if self._grazes(self._written_arc(start, following)):
+                        leads_into_arc = False
+                        self._on_grid_for_arcs = True
                 target = self.quantise(step.to, fine=leads_into_arc)
                 if step.rapid:
                     self._line("G0", target, None, entry)
@@ -479,6 +513,8 @@ class _Writer:
                     self.emit(f"G4 P{gcode.format_number(step.seconds)}", entry)
             else:
                 self.emit("M0", entry)
+            if isinstance(step, (LineStep, ArcStep)):
+                self.intended = step.to
 
     def _line(
         self, code: str, target: tuple[int, int], feed: float | None, entry: TraceEntry
@@ -527,6 +563,27 @@ class _Writer:
         return (min(max(x, lo_x), hi_x), min(max(y, lo_y), hi_y))
 
     def _arc(self, step: ArcStep, entry: TraceEntry) -> None:
+        # After an arc written as chords the position is on the step grid, a step or so off
+        # the circle: the next arc's chords are cut from where it was meant to start.
+        start = self.quantise(self.intended, fine=True) if self._on_grid_for_arcs else self.position
+        arc = self._written_arc(start, step)
+        intended = grbl_angular_travel(self.intended, step.to, step.center, step.clockwise)
+        if _changed_by_rounding(intended, arc.sweep, arc.radius):
+            if abs(intended) * arc.radius < ARC_AS_LINE_MM:
+                self._line("G1", self.quantise(step.to, fine=False), step.feed, entry)
+                return
+            raise MovementError.single(
+                f"{step.stroke}: written with the 0.001 mm GRBL accepts, this arc would sweep "
+                f"{math.degrees(abs(arc.sweep)):.4g}° instead of "
+                f"{math.degrees(abs(intended)):.4g}° (its end and centre are too close to "
+                "rounding differently); give its end point and centre to 0.001 mm",
+                code="arc_rounding",
+            )
+        if self._on_grid_for_arcs or self._grazes(arc):
+            self._on_grid_for_arcs = True
+            for point in arc_points(arc, float(self.profile.grbl.arc_tolerance)):
+                self._line("G1", self._grid_inside(point), step.feed, entry)
+            return
         end = self.quantise(step.to, fine=True)
         center = self.quantise(step.center, fine=True)
         i_um, j_um = center[0] - self.position[0], center[1] - self.position[1]
@@ -537,6 +594,59 @@ class _Writer:
             entry,
         )
         self.position = end
+
+    def _written_arc(self, start: tuple[int, int], step: ArcStep) -> Arc:
+        """The arc as it will be written (micron end and centre) from `start` (micrometres)."""
+        end = self.quantise(step.to, fine=True)
+        center = self.quantise(step.center, fine=True)
+        return Arc(0, _um_point(start), _um_point(end), _um_point(center), step.clockwise,
+                   step.feed)  # fmt: skip
+
+    def _grazes(self, arc: Arc) -> bool:
+        """True when the arc is inside the allowed box but GRBL's chord points, rounded to
+        steps, are not (an arc outside the box for real is written as is: the proof refuses
+        it with the usual message)."""
+        box = self.allowed
+        tolerance = envelope.TOLERANCE_MM
+        exact = envelope.move_points(arc)
+        if not all(box.contains(x, y, tolerance) for x, y in exact):
+            return False
+        chords = [arc.start, *arc_points(arc, float(self.profile.grbl.arc_tolerance))]
+        x_lo, x_hi, y_lo, y_hi = reached_positions(chords, *self._spm)
+        return not (box.contains(x_lo, y_lo, tolerance) and box.contains(x_hi, y_hi, tolerance))
+
+    def _grid_inside(self, point: Point) -> tuple[int, int]:
+        """`point` on the nearest step, or the next step towards neutral where the nearest one
+        lies outside the allowed box, in micrometres."""
+        box = self.allowed
+        result: list[int] = []
+        for axis, value, low, high in ((0, point[0], box.x_min, box.x_max),
+                                       (1, point[1], box.y_min, box.y_max)):  # fmt: skip
+            spm = self._spm[axis]
+            steps = _lround(value * spm)
+            while steps != 0 and not (low - 1e-9 <= steps / spm <= high + 1e-9):
+                steps -= 1 if steps > 0 else -1
+            # towards zero in whole micrometres: GRBL rounds the text back to the same step
+            result.append(math.trunc(round(steps * self._step_um[axis], 6)))
+        return (result[0], result[1])
+
+
+def _changed_by_rounding(intended: float, written: float, radius: float) -> bool:
+    full_turn = 2 * math.pi - 1e-3
+    if (abs(intended) >= full_turn) != (abs(written) >= full_turn):
+        return True
+    if (intended < 0) != (written < 0):
+        return True
+    return abs(intended - written) * radius > ARC_SWEEP_TOLERANCE_MM
+
+
+def _lround(value: float) -> int:
+    """C's lround, as GRBL rounds a target to steps (halves away from zero)."""
+    return int(math.floor(value + 0.5)) if value >= 0 else -int(math.floor(-value + 0.5))
+
+
+def _um_point(point: tuple[int, int]) -> Point:
+    return (point[0] / 1000.0, point[1] / 1000.0)
 
 
 def _mm(micrometres: int) -> str:

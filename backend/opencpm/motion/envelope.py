@@ -8,8 +8,16 @@ Converted to millimetres with the device's lever arm and treated side, they give
 
 `check` proves a parsed program stays inside that box. The extent of a move is exact: a line's
 extremes are its endpoints, an arc's are its endpoints plus every axis extreme (0, 90, 180 and
-270 degrees about its centre) its sweep crosses, so a full circle counts all four. GRBL cuts arcs
-into chords whose vertices lie on the circle, so the true arc bounds what the machine traces.
+270 degrees about its centre) its sweep crosses, so a full circle counts all four (the sweep is
+GRBL's own, `Arc.sweep`, so a sliver GRBL runs as a full circle counts as one). GRBL does not
+trace the circle itself but chords (`arcs.arc_points`, from the profile's `$12`) whose vertices
+it rounds to whole motor steps: an arc is judged by the true circle *and* by those vertices in
+steps, so "inside" holds for what the motors do even where the rotation approximation of
+mc_arc drifts outside the circle or rounding carries a vertex half a step further. An arc whose
+radius exceeds the diagonal of the machine's travel is refused: no program needs it, and on the
+board it would only be a near-straight line cut into thousands of chords.
+Straight moves are judged at their programmed end points (the compiler writes them on the step
+grid; a custom program's end point may be rounded by up to half a step by GRBL).
 
 Speed is checked too. A feed (G1/G2/G3) above the patient's max feed, the caller's `max_feed`
 or the machine's max rate is a violation (GRBL would silently clamp the last one, so the
@@ -31,6 +39,7 @@ from typing import Annotated
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from opencpm.motion.arcs import arc_points, reached_positions
 from opencpm.motion.geometry import Axis, Box, DeviceProfile, Movement, Side
 from opencpm.motion.gcode import format_number, parse_program
 from opencpm.motion.kinematics import (
@@ -220,13 +229,30 @@ def check(
     inner_x_min, inner_x_max = box.x_min - TOLERANCE_MM, box.x_max + TOLERANCE_MM
     inner_y_min, inner_y_max = box.y_min - TOLERANCE_MM, box.y_max + TOLERANCE_MM
     speed = _SpeedCheck(profile, limits, max_feed)
+    grbl = profile.grbl
+    arc_tolerance = float(grbl.arc_tolerance)
+    spm_x, spm_y = float(grbl.steps_per_mm_x), float(grbl.steps_per_mm_y)
+    travel = profile.travel
+    max_radius = math.hypot(travel.x_max - travel.x_min, travel.y_max - travel.y_min)
     for move in toolpath.moves:
         if isinstance(move, (Dwell, Pause)):
             reached: list[Point] = [move.at]
+        elif isinstance(move, Arc):
+            if move.radius > max_radius + TOLERANCE_MM:
+                violations.append(_radius_violation(move, max_radius))
+                previous_end = move.end
+                continue  # far too large to bound usefully: refused as a whole
+            # The true arc, and GRBL's chord vertices as the motors reach them (in steps).
+            chords = arc_points(move, arc_tolerance)
+            x_lo, x_hi, y_lo, y_hi = reached_positions(chords, spm_x, spm_y)
+            reached = [move.end, *_arc_extremes(move), (x_lo, y_lo), (x_hi, y_hi)]
+            if move.start != previous_end:
+                reached.append(move.start)
+            previous_end = move.end
         else:
             # A move's start is normally the previous end, already judged; a toolpath built by
             # hand may jump, so a different start is judged too.
-            reached = [move.end, *_arc_extremes(move)] if isinstance(move, Arc) else [move.end]
+            reached = [move.end]
             if move.start != previous_end:
                 reached.append(move.start)
             previous_end = move.end
@@ -321,6 +347,16 @@ def _arc_extremes(arc: Arc) -> list[Point]:
         if travelled <= abs(sweep) + 1e-12:
             points.append((cx + radius * math.cos(angle), cy + radius * math.sin(angle)))
     return points
+
+
+def _radius_violation(arc: Arc, max_radius: float) -> Diagnostic:
+    return Diagnostic(
+        arc.line,
+        f"line {arc.line}: the arc's radius of {format_number(arc.radius)} mm is larger than "
+        f"this machine can ever need (the diagonal of its travel, "
+        f"{format_number(max_radius)} mm); use G1 for a nearly straight move",
+        "arc_radius",
+    )
 
 
 def _reach(points: list[Point], direction: DirectionLimit) -> float:

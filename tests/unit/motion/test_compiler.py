@@ -490,3 +490,44 @@ def test_limit_warnings_reach_the_proven_program() -> None:
     r = routine({"type": "circle", "radius": {"mm": 10}, "feed": 300})
     program = proven(r, limits=limits)
     assert any("does not apply" in w.message for w in program.warnings)
+
+
+# ------------------------------------------------------------------ arcs and their rounding
+
+
+def test_rounding_a_sub_micron_sliver_does_not_turn_it_into_a_full_circle() -> None:
+    # Rounded to microns, G2 X0 Y0.0005 I50 would read G2 X0 Y0 I50: a 100 mm circle on GRBL.
+    program = proven(routine({"type": "custom", "gcode": "G2 X0 Y0.0005 I50 F300"}))
+    assert not any(re.match(r"G[23] ", line) for line in program.lines), program.text
+    simulation = planner.simulate(program.toolpath, published_ankle_profile().grbl)
+    assert simulation.extent is None or simulation.extent.x_max < 0.05
+
+
+def test_the_auditors_huge_radius_sliver_is_refused_with_its_source_line() -> None:
+    custom = {"type": "custom", "gcode": "G1 X10 Y-0.001 F300\nG2 X10 Y0 I3000 J0.001\nG1 X0 Y0"}
+    limits = PatientLimits(pain_free_deg={m: 5.0 for m in (
+        Movement.DORSIFLEXION, Movement.PLANTARFLEXION, Movement.ABDUCTION, Movement.ADDUCTION)},
+        max_feed=400)  # fmt: skip
+    with pytest.raises(CompileError) as refused:
+        proven(routine(custom), limits=limits)
+    assert [d.code for d in refused.value.diagnostics] == ["arc_radius"]
+    assert "line 2: the arc's radius of 3000 mm" in refused.value.diagnostics[0].message
+
+
+def test_a_circle_touching_a_limit_becomes_grbls_own_chords_inside_the_box() -> None:
+    # 25.9 degrees of abduction is the anatomical cap: the circle's +X extreme is on the limit,
+    # where GRBL's step rounding of its chord points would go up to half a step beyond it.
+    profile = published_ankle_profile().model_copy(update={"lever_arm_mm": 200.0})
+    r = routine({"type": "circle", "radius": {"deg": 25.9}, "direction": "cw", "feed": 1000})
+    program = compile_and_prove(r, profile, Side.RIGHT)
+    assert not any(re.match(r"G[23] ", line) for line in program.lines)
+    box = program.check.allowed
+    simulation = planner.simulate(program.toolpath, profile.grbl)
+    extent = simulation.extent
+    assert extent is not None
+    assert box.contains(extent.x_min, extent.y_min, 0.0) and box.contains(extent.x_max, extent.y_max, 0.0)
+    assert extent.x_max > box.x_max - 0.04  # still reaches the last step inside the limit
+    # A smaller circle in the middle of the box stays one G2 line.
+    small = compile_and_prove(routine({"type": "circle", "radius": {"deg": 20}, "direction": "cw",
+                                       "feed": 1000}), profile, Side.RIGHT)  # fmt: skip
+    assert sum(bool(re.match(r"G2 ", line)) for line in small.lines) == 1

@@ -216,7 +216,7 @@ def _inside(box: Box, x: float, y: float, tolerance: float) -> bool:
     return box.contains(x, y, tolerance)
 
 
-@settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=int(__import__("os").environ.get("PROP_N", 100)), deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(routines_within())
 def test_routines_within_the_limits_prove_and_stay_inside(case: tuple[Scenario, Routine]) -> None:
     sc, routine = case
@@ -228,10 +228,8 @@ def test_routines_within_the_limits_prove_and_stay_inside(case: tuple[Scenario, 
     assert _inside(sc.box, extent.x_max, extent.y_max, 1e-6)
 
     # 2. What GRBL would do: blocks in whole steps, and the sampled trajectory.
-    has_arcs = any(isinstance(m, Arc) for m in program.toolpath.moves)
     grbl = sc.profile.grbl
-    half_step = 0.5 / min(grbl.steps_per_mm_x, grbl.steps_per_mm_y)
-    tolerance = half_step + 1e-9 if has_arcs else 1e-9
+    tolerance = 1e-9  # no allowance: arcs' chord points are proven in whole steps too
     simulation = planner.simulate(program.toolpath, grbl, sample_period_s=0.1)
     assert simulation.ok, simulation.errors
     if simulation.extent is not None:
