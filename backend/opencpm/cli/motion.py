@@ -26,7 +26,7 @@ import os
 import sys
 from collections.abc import Callable
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, NoReturn
 
 if TYPE_CHECKING:  # pragma: no cover
     from opencpm.motion.envelope import PatientLimits
@@ -39,6 +39,39 @@ EXIT_BAD_INPUT = 2
 
 class InputError(Exception):
     """Unusable input (file, option value): reported like a violation, exit code 2."""
+
+
+class _JsonUsageParser(argparse.ArgumentParser):
+    """A subcommand parser whose usage errors (unknown option, missing file, a value of the
+    wrong type) keep the `--json` output shape: one object with the message as a line-0
+    violation, exit code 2. Without --json it behaves as argparse always does.
+
+    The hub creates the parsers; `_json_usage_errors` switches their class to this one. Unknown
+    arguments are reported here rather than by the root parser, which would print usage text."""
+
+    _wants_json = False
+
+    def parse_known_args(self, args=None, namespace=None):  # type: ignore[no-untyped-def, override]
+        words = list(sys.argv[1:] if args is None else args)
+        self._wants_json = "--json" in words
+        namespace, extras = super().parse_known_args(words, namespace)
+        if extras:
+            self.error(f"unrecognized arguments: {' '.join(extras)}")
+        return namespace, extras
+
+    def error(self, message: str) -> NoReturn:  # type: ignore[override]
+        if self._wants_json:
+            _print_json({"file": None, "ok": False, "duration_s": None, "extent": None,
+                         "extent_deg": {}, "warnings": [],
+                         "violations": [{"line": 0, "message": f"{self.prog}: {message}",
+                                         "code": "usage"}]})  # fmt: skip
+            sys.exit(EXIT_BAD_INPUT)
+        super().error(message)
+
+
+def _json_usage_errors(*parsers: argparse.ArgumentParser) -> None:
+    for parser in parsers:
+        parser.__class__ = _JsonUsageParser
 
 
 def register(commands: argparse._SubParsersAction, program: argparse._SubParsersAction | None = None) -> None:
@@ -109,6 +142,7 @@ def register(commands: argparse._SubParsersAction, program: argparse._SubParsers
     compile_.add_argument("--json", action="store_true",
                           help="print one JSON object (gcode, trace, extent, warnings)")
     compile_.set_defaults(handler=_run_compile)
+    _json_usage_errors(check, simulate, compile_)
 
 
 def _machine_options(parser: argparse.ArgumentParser) -> None:
@@ -366,8 +400,12 @@ def _grbl_settings(base: GrblSettings, args: argparse.Namespace) -> GrblSettings
         values["arc_tolerance"] = _positive(args.arc_tolerance, "--arc-tolerance")
     try:
         return GrblSettings.model_validate(values)
-    except ValidationError as problem:  # pragma: no cover - values checked above
-        raise InputError(f"GRBL settings: {problem.errors()[0]['msg']}") from None
+    except ValidationError as problem:  # e.g. an arc tolerance outside GRBL-sane values
+        error = problem.errors()[0]
+        field_name = ".".join(str(part) for part in error["loc"])
+        number = dict(GrblSettings.NUMBERS).get(field_name)
+        where = f"{field_name} (${number})" if number is not None else field_name
+        raise InputError(f"GRBL settings: {where}: {error['msg']}") from None
 
 
 def _per_axis(text: str, flag: str) -> dict[str, float]:

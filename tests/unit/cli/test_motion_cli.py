@@ -217,6 +217,54 @@ def test_simulate_bad_settings_are_input_errors(program_file: Path, capsys: pyte
     assert fragment in data["violations"][0]["message"]
 
 
+@pytest.mark.parametrize(
+    ("argv", "fragment"),
+    [
+        (["--bogus"], "unrecognized arguments: --bogus"),
+        (["--max-feed", "fast"], "argument --max-feed: invalid float value: 'fast'"),
+        (["--machine", "knee"], "argument --machine: invalid choice: 'knee'"),
+    ],
+)
+def test_usage_errors_keep_the_json_shape(program_file: Path, capsys: pytest.CaptureFixture[str],
+                                          argv: list[str], fragment: str) -> None:
+    with pytest.raises(SystemExit) as exited:
+        main(["program", "check", str(program_file), *argv, "--json"])
+    assert exited.value.code == 2
+    out = capsys.readouterr().out.strip().splitlines()
+    assert len(out) == 1
+    data = json.loads(out[0])
+    assert data["ok"] is False and data["warnings"] == []
+    assert data["violations"][0]["line"] == 0 and fragment in data["violations"][0]["message"]
+
+
+def test_usage_errors_without_json_are_argparse_messages(program_file: Path,
+                                                         capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as exited:
+        main(["program", "simulate", str(program_file), "--bogus"])
+    assert exited.value.code == 2
+    captured = capsys.readouterr()
+    assert captured.out == "" and "unrecognized arguments: --bogus" in captured.err
+
+
+def test_an_arc_tolerance_outside_the_sane_range_is_an_input_error(
+    program_file: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    code, data = run_json(capsys, ["program", "simulate", str(program_file), "--arc-tolerance",
+                                   "0.5", "--json"])
+    assert code == 2
+    assert "arc_tolerance ($12)" in data["violations"][0]["message"]
+
+
+def test_check_refuses_the_seam_arc_grbl_runs_as_a_full_circle(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    path = tmp_path / "seam.nc"
+    path.write_text("G21 G90\nG1 X100 Y-0.00006 F1000\nG2 X100 Y0.00006 I300 J0.00006\n")
+    code, data = run_json(capsys, ["program", "check", str(path), "--json"])
+    assert code == 1
+    assert [(v["line"], v["code"]) for v in data["violations"]] == [(3, "arc_ambiguous")]
+
+
 def test_simulate_reports_program_errors_as_violations(tmp_path: Path,
                                                        capsys: pytest.CaptureFixture[str]) -> None:
     path = tmp_path / "nofeed.nc"
