@@ -228,3 +228,7 @@ def test_serve_migrates_creates_an_admin_and_serves_docs(served: tuple[str, str]
                           json={"username": "admin", "password": match.group(1)})
     assert response.status_code == 200 and response.json()["user"]["role"] == "admin"
     assert "HttpOnly" in response.headers["set-cookie"]
+    # The body cap is in front of the real server too (default 1 MiB): refused unread.
+    oversize = httpx.post(f"{base}/api/auth/login", content=b"x" * (2 * 1024 * 1024),
+                          headers={"content-type": "application/json"})
+    assert oversize.status_code == 413 and oversize.json()["error"] == "payload_too_large"
