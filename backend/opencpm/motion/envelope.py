@@ -16,8 +16,9 @@ steps, so "inside" holds for what the motors do even where the rotation approxim
 mc_arc drifts outside the circle or rounding carries a vertex half a step further. An arc whose
 radius exceeds the diagonal of the machine's travel is refused: no program needs it, and on the
 board it would only be a near-straight line cut into thousands of chords.
-Straight moves are judged at their programmed end points (the compiler writes them on the step
-grid; a custom program's end point may be rounded by up to half a step by GRBL).
+Straight moves are judged at their programmed end points and at those points in whole steps
+(the compiler writes them on the step grid, where the two agree; GRBL rounds a custom
+program's `G1 Y20.03` to the nearest step, 20.04 mm at 25 steps/mm, and that is what counts).
 
 Speed is checked too. A feed (G1/G2/G3) above the patient's max feed, the caller's `max_feed`
 or the machine's max rate is a violation (GRBL would silently clamp the last one, so the
@@ -251,8 +252,9 @@ def check(
             previous_end = move.end
         else:
             # A move's start is normally the previous end, already judged; a toolpath built by
-            # hand may jump, so a different start is judged too.
-            reached = [move.end]
+            # hand may jump, so a different start is judged too. GRBL rounds the end to steps.
+            x_lo, x_hi, y_lo, y_hi = reached_positions((move.end,), spm_x, spm_y)
+            reached = [move.end, (x_lo, y_lo), (x_hi, y_hi)]
             if move.start != previous_end:
                 reached.append(move.start)
             previous_end = move.end

@@ -6,10 +6,11 @@ import math
 from pathlib import Path
 
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from pydantic import ValidationError
 
+from opencpm.motion import planner
 from opencpm.motion.envelope import (
     LimitSource,
     PatientLimits,
@@ -24,12 +25,13 @@ from opencpm.motion.geometry import (
     Axis,
     Box,
     DeviceProfile,
+    GrblSettings,
     Movement,
     Side,
     published_ankle_profile,
 )
 from opencpm.motion.kinematics import mm_for_angle
-from opencpm.motion.toolpath import Arc, Linear
+from opencpm.motion.toolpath import Arc, Linear, Toolpath
 
 L = 260.0
 
@@ -228,9 +230,18 @@ def test_close_values_print_with_enough_decimals_to_differ(ankle: DeviceProfile)
 
 def test_exactly_at_the_limit_is_allowed(ankle: DeviceProfile) -> None:
     limits = PatientLimits(pain_free_deg={Movement.DORSIFLEXION: 20})
-    inward = math.floor(mm(20) * 1000) / 1000  # what a compiler writes: rounded towards zero
-    assert check_program(f"G1 Y{inward} F100", ankle, Side.RIGHT, limits).ok
-    assert not check_program(f"G1 Y{inward + 0.001:.3f} F100", ankle, Side.RIGHT, limits).ok
+    # what the compiler writes: the last motor step (1/25 mm) inside the limit
+    on_grid = math.floor(mm(20) * 25) / 25
+    assert check_program(f"G1 Y{on_grid:.3f} F100", ankle, Side.RIGHT, limits).ok
+    assert not check_program(f"G1 Y{on_grid + 0.04:.3f} F100", ankle, Side.RIGHT, limits).ok
+
+
+def test_an_end_point_grbl_rounds_beyond_the_limit_is_refused(ankle: DeviceProfile) -> None:
+    limits = PatientLimits(pain_free_deg={Movement.DORSIFLEXION: 20})  # 94.632 mm
+    inward = math.floor(mm(20) * 1000) / 1000  # 94.632: inside, but 2365.8 steps
+    result = check_program(f"G1 Y{inward} F100", ankle, Side.RIGHT, limits)
+    assert [v.code for v in result.violations] == ["pain_free_limit"]
+    assert "(Y 94.64 mm" in result.violations[0].message  # where the motors actually go
 
 
 def test_feed_above_the_machine_max_rate_is_a_violation(ankle: DeviceProfile) -> None:
@@ -358,15 +369,68 @@ def arc_programs(draw: st.DrawFn) -> str:
 
 
 def sample_arc(arc: Arc) -> list[tuple[float, float]]:
-    """Dense points along the arc as GRBL traces it: on the start radius through the signed
-    sweep, then to the programmed end (which may sit a rounding error off the circle)."""
-    cx, cy = arc.center
+    """Dense points along the arc as GRBL traces it: the chord points of the planner's mc_arc
+    (which decides the sweep as the firmware does) with a tolerance fine enough that the chords
+    hug the circle, then the programmed end."""
+    return [arc.start, *planner.arc_points(arc, 1e-5)]
+
+
+def mc_arc_travel(arc: Arc) -> float:
+    """motion_control.c's angular travel, written out independently of the library."""
+    r0, r1 = arc.start[0] - arc.center[0], arc.start[1] - arc.center[1]
+    rt0, rt1 = arc.end[0] - arc.center[0], arc.end[1] - arc.center[1]
+    travel = math.atan2(r0 * rt1 - r1 * rt0, r0 * rt0 + r1 * rt1)
+    if arc.clockwise and travel >= -5e-7:
+        travel -= 2 * math.pi
+    elif not arc.clockwise and travel <= 5e-7:
+        travel += 2 * math.pi
+    return travel
+
+
+@pytest.mark.parametrize(
+    ("start", "end", "center", "clockwise"),
+    [
+        # the audit's case: straddling the -X side of the centre within 5e-7 rad
+        ((100.0, -0.00006), (100.0, 0.00006), (400.0, 0.0), True),
+        ((100.0, 0.00006), (100.0, -0.00006), (400.0, 0.0), False),
+        # the same seam, with a real sliver (more than the epsilon) in the direction of travel
+        ((0.0, -0.001), (0.0, 0.001), (10.0, 0.0), True),
+        ((0.0, 0.001), (0.0, -0.001), (10.0, 0.0), False),
+    ],
+)
+def test_seam_arcs_are_judged_as_grbl_runs_them(
+    start: tuple[float, float], end: tuple[float, float], center: tuple[float, float],
+    clockwise: bool,
+) -> None:
+    arc = Arc(2, start, end, center, clockwise, 1000.0)
+    assert arc.sweep == pytest.approx(mc_arc_travel(arc), abs=1e-12)
+    full_turn = abs(arc.sweep) > math.pi
+    box = extent([arc])
+    assert box is not None
     radius = arc.radius
-    start_angle = math.atan2(arc.start[1] - cy, arc.start[0] - cx)
-    sweep = arc.sweep
-    angles = [start_angle + sweep * k / _SAMPLES for k in range(_SAMPLES)]
-    points = [(cx + radius * math.cos(a), cy + radius * math.sin(a)) for a in angles]
-    return [*points, arc.end]
+    if full_turn:  # GRBL runs the whole circle: so does the envelope
+        assert box.x_max == pytest.approx(center[0] + radius)
+    else:
+        assert box.x_max - box.x_min < 1e-3
+    # the planner agrees by construction
+    simulated = planner.simulate([Linear(1, (0.0, 0.0), start, 1000.0), arc],
+                                 published_ankle_profile().grbl, sample_period_s=10.0)
+    reached = simulated.extent
+    if full_turn:
+        assert reached is not None and reached.x_max == pytest.approx(box.x_max, abs=0.03)
+    else:  # a 2 um sliver: not even one motor step
+        assert reached is None or reached.x_max - reached.x_min < 0.05
+
+
+def test_an_arc_larger_than_the_machine_is_refused(ankle: DeviceProfile) -> None:
+    diagonal = math.hypot(320, 370)
+    arc = Arc(1, (0.0, 0.0), (0.0, 0.0), (600.0, 0.0), True, 100.0)
+    result = check(Toolpath(moves=[arc]), ankle, Side.RIGHT)
+    assert [v.code for v in result.violations] == ["arc_radius"]
+    assert result.violations[0].message.startswith(
+        f"line 1: the arc's radius of 600 mm is larger than this machine can ever need "
+        f"(the diagonal of its travel, {diagonal:.3f} mm)"
+    )
 
 
 @settings(max_examples=150, deadline=None)
@@ -387,6 +451,48 @@ def test_arc_extent_contains_every_sampled_point_and_is_tight(program: str) -> N
     xs, ys = [p[0] for p in points], [p[1] for p in points]
     assert min(xs) - box.x_min <= tight and box.x_max - max(xs) <= tight
     assert min(ys) - box.y_min <= tight and box.y_max - max(ys) <= tight
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    arc_programs(),
+    st.floats(0.0001, 0.1),
+    st.sampled_from([25.0, 80.0, 3.3]),
+)
+def test_the_envelope_contains_what_grbl_reaches_for_any_arc_tolerance(
+    program: str, arc_tolerance: float, steps_per_mm: float
+) -> None:
+    """GRBL's chord points drift outside the circle when $12 is large against the radius, and
+    are rounded to steps: the envelope's extent must still contain every block end point."""
+    grbl = GrblSettings(arc_tolerance=arc_tolerance, steps_per_mm_x=steps_per_mm,
+                        steps_per_mm_y=steps_per_mm)  # fmt: skip
+    profile = published_ankle_profile().model_copy(update={"grbl": grbl})
+    toolpath = parse_program(program)
+    assert toolpath.ok, (program, toolpath.errors)
+    result = check(toolpath, profile, Side.RIGHT)
+    assume(not any(v.code == "arc_radius" for v in result.violations))
+    simulated = planner.simulate(toolpath, grbl, sample_period_s=1000.0)
+    reached = simulated.extent
+    assert reached is not None
+    bound = result.extent
+    assert bound.contains(reached.x_min, reached.y_min, 1e-9), (program, bound, reached)
+    assert bound.contains(reached.x_max, reached.y_max, 1e-9), (program, bound, reached)
+
+
+@pytest.mark.parametrize(("arc_tolerance", "radius"), [(0.1, 0.261), (0.05, 0.13)])
+def test_an_arc_whose_chords_drift_outside_its_circle_is_bounded_by_them(
+    arc_tolerance: float, radius: float
+) -> None:
+    grbl = GrblSettings(arc_tolerance=arc_tolerance, steps_per_mm_x=1000, steps_per_mm_y=1000)
+    profile = published_ankle_profile().model_copy(update={"grbl": grbl})
+    toolpath = parse_program(f"G1 X{radius} F300\nG3 X{radius} Y0 I-{radius} J0\nG1 X0")
+    result = check(toolpath, profile, Side.RIGHT)
+    chords = planner.arc_points(toolpath.moves[1], arc_tolerance)
+    drift = max(math.hypot(x, y) for x, y in chords) - radius
+    assert drift > 0.02  # the case the audit found: GRBL goes beyond the circle
+    half_step = 0.0005  # the extent holds the points in whole steps, as the motors reach them
+    for x, y in chords:
+        assert result.extent.contains(x, y, half_step + 1e-9), (x, y, result.extent)
 
 
 _limit_deg = st.one_of(st.none(), st.floats(0, 40))
