@@ -100,6 +100,14 @@ _COS_REVERSAL = 0.999999
 _PROGRAM_END = re.compile(r"M0*(?:2|30)(?![0-9.])")
 
 DEFAULT_SAMPLE_PERIOD_S = 0.05  # 20 Hz: smooth enough for a preview, small for a 30 min session
+# At most this many trajectory samples (about 10 MB of tuples): 83 minutes at 20 Hz, far beyond
+# a session. A longer program (e.g. hours of dwells) is sampled more coarsely instead, with a
+# warning; `Simulation.sample_period_s` says the period actually used.
+MAX_TRAJECTORY_SAMPLES = 100_000
+# At most this many planner blocks per simulation (a few hundred MB at most). A 30-minute
+# session is some tens of thousands; only a pathological file (thousands of metre-wide arcs at
+# a tiny $12) gets near it. Beyond it the simulation stops and says so in `errors`.
+MAX_PLANNER_BLOCKS = 2_000_000
 
 _MIN_JUNCTION_SPEED_SQR = (MINIMUM_JUNCTION_SPEED_MM_MIN / 60.0) ** 2
 _MIN_FEED_MM_S = MINIMUM_FEED_RATE_MM_MIN / 60.0
@@ -313,13 +321,27 @@ def simulate(
         PausePoint(line=line, t=pieces.time_at_marker(run, offset), x=x, y=y)
         for line, run, offset, x, y in builder.pauses
     ]
+    warnings = builder.warnings()
+    period = float(sample_period_s)
+    if pieces.duration / period + 2 > MAX_TRAJECTORY_SAMPLES:
+        coarser = pieces.duration / (MAX_TRAJECTORY_SAMPLES - 2)
+        warnings.append(Diagnostic(
+            line=0,
+            message=(
+                f"the program runs {pieces.duration:.0f} s: its trajectory is sampled every "
+                f"{coarser:.3g} s instead of {period:g} s (at most {MAX_TRAJECTORY_SAMPLES} "
+                "samples)"
+            ),
+            code="trajectory_coarsened",
+        ))
+        period = coarser
     return Simulation(
         duration_s=pieces.duration,
         line_start_s=line_start,
-        trajectory=pieces.sample(sample_period_s, start),
-        sample_period_s=float(sample_period_s),
+        trajectory=pieces.sample(period, start),
+        sample_period_s=period,
         pauses=pauses,
-        warnings=builder.warnings(),
+        warnings=warnings,
         errors=builder.errors,
         _pieces=pieces,
     )
@@ -409,12 +431,29 @@ class _BlockBuilder:
         self.errors: list[Diagnostic] = []
         # line -> (requested feed mm/min, lowest rate GRBL will run it at, mm/min)
         self.clamped: dict[int, tuple[float, float]] = {}
+        self.block_budget = MAX_PLANNER_BLOCKS
+        self.too_large = False
 
     def add(self, move: Move) -> None:
+        if self.too_large:
+            return
         problem = _invalid(move)
         if problem:
             self.errors.append(Diagnostic(line=int(getattr(move, "line", 0) or 0),
                                           message=problem, code="unplannable"))
+            return
+        self.block_budget -= _segment_estimate(move, self.tolerance)
+        if self.block_budget < 0:
+            self.too_large = True
+            self.errors.append(Diagnostic(
+                line=move.line,
+                message=(
+                    f"line {move.line}: the program is too large to simulate: more than "
+                    f"{MAX_PLANNER_BLOCKS} planner blocks by this line (the simulation stops "
+                    "here)"
+                ),
+                code="too_large",
+            ))
             return
         run = self.runs[-1]
         self.markers.append((move.line, len(self.runs) - 1, len(run.blocks)))
@@ -546,6 +585,18 @@ class _BlockBuilder:
             step_x, step_y = target_x, target_y
         self.step_x, self.step_y = step_x, step_y
         self.prev_ux, self.prev_uy, self.prev_nominal = pux, puy, prev_nominal
+
+
+def _segment_estimate(move: Move, arc_tolerance: float) -> int:
+    """Planner blocks a move adds, at most (mc_arc's chord count for an arc), computed before
+    generating them so that a huge arc is refused without being expanded."""
+    if not isinstance(move, Arc):
+        return 1 if isinstance(move, Linear) else 0
+    radius = move.radius
+    chord_limit = arc_tolerance * (2 * radius - arc_tolerance)
+    if chord_limit <= 0:
+        return 1
+    return int(abs(0.5 * move.sweep * radius) / math.sqrt(chord_limit)) + 1
 
 
 def _invalid(move: object) -> str | None:

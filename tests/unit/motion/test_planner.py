@@ -8,12 +8,13 @@ reverse/forward planner passes), never copied from the simulator's output.
 from __future__ import annotations
 
 import math
-import time
+
 
 import pytest
 from hypothesis import given, settings as hyp_settings
 from hypothesis import strategies as st
 
+from opencpm.motion import planner
 from opencpm.motion.gcode import parse_program
 from opencpm.motion.geometry import GrblSettings, Side, published_ankle_profile
 from opencpm.motion.planner import (
@@ -395,8 +396,10 @@ def test_empty_program() -> None:
     assert sim.position_at(3.0) == (5.0, -2.0)
 
 
-def test_a_thirty_minute_session_simulates_well_under_a_second() -> None:
-    # Circles (the heaviest: every one is 351 chords), strokes with dwells, a zig-zag.
+def test_a_thirty_minute_session_is_one_block_per_chord_and_one_sample_per_period() -> None:
+    # Circles (the heaviest: every one is 351 chords), strokes with dwells, a zig-zag. How fast
+    # this runs is benchmarks/bench_motion.py's business; here: the work is what it must be.
+    circle = Arc(2, (50, 0), (50, 0), (0, 0), clockwise=False, feed=1000.0)
     moves: list = [line(1, (0, 0), (50, 0), None)]
     n = 2
     for _ in range(30):
@@ -409,11 +412,34 @@ def test_a_thirty_minute_session_simulates_well_under_a_second() -> None:
         n += 4
     zig = [(i * 2.0, 10.0 if i % 2 else 0.0) for i in range(400)]
     moves += polyline(zig, 600.0, first_line=n + 1)
-    began = time.perf_counter()
     sim = simulate(moves, PUBLISHED)
-    elapsed = time.perf_counter() - began
     assert 25 * 60 < sim.duration_s < 35 * 60
-    assert elapsed < 1.0
+    chords = planner.arc_segment_count(circle, PUBLISHED.arc_tolerance)
+    assert chords == 351
+    assert sim.block_count == 1 + 30 * chords + 1 + 120 + 399
+    assert len(sim.trajectory) == math.floor(sim.duration_s / 0.05) + 2
+    assert sim.sample_period_s == 0.05 and not sim.warnings
+
+
+def test_a_very_long_program_is_sampled_more_coarsely_not_without_bound() -> None:
+    # 100 minutes of dwells at 100 Hz would be 600,000 samples
+    dwells = parse_program("G4 P600\n" * 10)
+    sim = simulate(dwells, PUBLISHED, sample_period_s=0.01)
+    assert sim.duration_s == pytest.approx(6000.0)
+    assert len(sim.trajectory) <= planner.MAX_TRAJECTORY_SAMPLES
+    assert sim.sample_period_s == pytest.approx(6000.0 / (planner.MAX_TRAJECTORY_SAMPLES - 2))
+    assert [w.code for w in sim.warnings] == ["trajectory_coarsened"]
+    assert sim.trajectory[-1][0] == pytest.approx(6000.0)
+
+
+def test_a_program_beyond_the_block_budget_stops_with_an_error(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    monkeypatch.setattr(planner, "MAX_PLANNER_BLOCKS", 1000)
+    circles = parse_program("G1 X50 F1000\n" + "G3 X50 Y0 I-50 J0\n" * 5)  # 351 chords each
+    sim = simulate(circles, PUBLISHED)
+    assert [(e.line, e.code) for e in sim.errors] == [(4, "too_large")]
+    assert sim.block_count == 1 + 2 * 351
 
 
 def test_program_end_drains_the_planner_when_commands_follow() -> None:
