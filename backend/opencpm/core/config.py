@@ -122,9 +122,11 @@ class Settings(BaseSettings):
     machine_poll_hz: float = Field(default=10.0, ge=1.0, le=20.0,
                                    description="GRBL status polling rate (5-10 Hz advised).")
     machine_lease_timeout_s: float = Field(
-        default=0.75, ge=0.3, le=10.0,
+        # At most 0.9 s: the watchdog must hold a moving machine within one second of the
+        # last heartbeat (it checks every 50 ms); the machine manager refuses more as well.
+        default=0.75, ge=0.3, le=0.9,
         description="A controlling client silent this long loses control; a moving machine is "
-                    "held (three missed 250 ms heartbeats by default).",
+                    "held (three missed 250 ms heartbeats by default). 0.3 to 0.9 s.",
     )
 
     @field_validator("devices", "allowed_origins", mode="before")

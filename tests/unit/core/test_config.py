@@ -131,6 +131,6 @@ def test_machine_settings_keep_the_names_and_bounds_the_device_layer_uses() -> N
     assert settings.machine_poll_hz == 10.0
     assert settings.machine_lease_timeout_s == 0.75
     for bad in ({"machine_poll_hz": 0.5}, {"machine_poll_hz": 25},
-                {"machine_lease_timeout_s": 0.1}, {"machine_lease_timeout_s": 11}):
+                {"machine_lease_timeout_s": 0.1}, {"machine_lease_timeout_s": 1.0}):
         with pytest.raises(ValidationError):
             make(**bad)
