@@ -74,6 +74,14 @@ class AxisMapping(_Model):
     x: AxisMovements
     y: AxisMovements
 
+    @model_validator(mode="after")
+    def _four_distinct(self) -> Self:
+        shared = {self.x.positive, self.x.negative} & {self.y.positive, self.y.negative}
+        if shared:
+            names = ", ".join(sorted(m.value for m in shared))
+            raise ValueError(f"X and Y cannot carry the same movement ({names})")
+        return self
+
     def for_side(self, side: Side) -> AxisMapping:
         """The mapping for the treated side: a left limb mirrors the X axis."""
         if Side(side) is Side.RIGHT:  # Side(...) so that the text "right" is not mirrored
@@ -195,8 +203,28 @@ class GrblSettings(_Model):
         return {number: float(getattr(self, name)) for name, number in self.NUMBERS}
 
 
+# The opposite movements one axis of each kind of machine can carry. The shoulder machine's Y
+# carriage drives shoulder flexion/extension, or elbow flexion/extension with the elbow
+# attachment; its X carriage shoulder abduction/adduction.
+MOVEMENT_PAIRS: dict[MachineKind, tuple[frozenset[Movement], ...]] = {
+    MachineKind.ANKLE: (
+        frozenset({Movement.DORSIFLEXION, Movement.PLANTARFLEXION}),
+        frozenset({Movement.ABDUCTION, Movement.ADDUCTION}),
+    ),
+    MachineKind.SHOULDER: (
+        frozenset({Movement.SHOULDER_FLEXION, Movement.SHOULDER_EXTENSION}),
+        frozenset({Movement.SHOULDER_ABDUCTION, Movement.SHOULDER_ADDUCTION}),
+        frozenset({Movement.ELBOW_FLEXION, Movement.ELBOW_EXTENSION}),
+    ),
+}
+
+
 class DeviceProfile(_Model):
-    """Everything the motion library needs to know about one machine."""
+    """Everything the motion library needs to know about one machine.
+
+    Its axes must carry movements of its kind, one opposite pair per axis (`MOVEMENT_PAIRS`):
+    an ankle machine cannot be set up to produce shoulder flexion, nor dorsiflexion on +Y with
+    abduction on -Y."""
 
     kind: MachineKind
     lever_arm_mm: Positive = Field(
@@ -206,6 +234,20 @@ class DeviceProfile(_Model):
     travel_x: AxisRange
     travel_y: AxisRange
     grbl: GrblSettings = GrblSettings()
+
+    @model_validator(mode="after")
+    def _movements_of_its_kind(self) -> Self:
+        pairs = MOVEMENT_PAIRS[MachineKind(self.kind)]
+        for name, movements in (("X", self.axes.x), ("Y", self.axes.y)):
+            pair = frozenset({movements.positive, movements.negative})
+            if pair not in pairs:
+                allowed = "; ".join("/".join(sorted(m.value for m in p)) for p in pairs)
+                raise ValueError(
+                    f"the {self.kind.value} machine's {name} axis cannot carry "
+                    f"{movements.positive.value}/{movements.negative.value}: each axis carries "
+                    f"one of {allowed}"
+                )
+        return self
 
     @property
     def travel(self) -> Box:
