@@ -5,9 +5,9 @@ pain-free limits and a random feed cap, then a routine whose movements are sized
 of the room those limits leave. Such a routine must compile and prove, and the proven program
 must stay in the allowed box twice over: by the envelope check of its own G-code, and by the
 GRBL planner's simulation of it (block end points in whole motor steps, and the time-sampled
-trajectory). Straight moves are written on the step grid, rounded towards neutral, so for them
-the bound is exact; GRBL rounds arc chord points to the nearest step, so arcs may stray by up
-to half a step (0.02 mm on the published machine, about 0.004 degrees) beyond the true circle.
+trajectory), with no allowance: straight moves are written on the step grid, rounded towards
+neutral, and arcs are proven by the chord points GRBL cuts them into, rounded to steps as the
+planner rounds them (an arc that touches a limit is written as those chords on the grid).
 
 A second property pushes one stroke past its limit and expects a refusal that names the line,
 the movement, the angle and the limit.
@@ -35,7 +35,6 @@ from opencpm.motion.geometry import (
 )
 from opencpm.motion.kinematics import anatomical_cap, angle_for_mm, movement_label
 from opencpm.motion.movements import Routine
-from opencpm.motion.toolpath import Arc
 from pydantic import ValidationError
 
 MIN_PAIN_FREE_DEG = 3.0  # enough room for a short word of letters
@@ -216,7 +215,7 @@ def _inside(box: Box, x: float, y: float, tolerance: float) -> bool:
     return box.contains(x, y, tolerance)
 
 
-@settings(max_examples=int(__import__("os").environ.get("PROP_N", 100)), deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(routines_within())
 def test_routines_within_the_limits_prove_and_stay_inside(case: tuple[Scenario, Routine]) -> None:
     sc, routine = case
