@@ -192,6 +192,11 @@ class _Connection:
                 result = {"jog": await run_in_threadpool(manager.jog_step, mid, key, dx, dy, feed)}
             case m.JogStart(dx=dx, dy=dy, feed=feed):
                 await run_in_threadpool(manager.jog_start, mid, key, dx, dy, feed)
+            case m.JogContinue():
+                # Hot path (4 Hz while a jog button is held): no thread hop, no reply while
+                # the jog lives (the controller's lock is only held for bookkeeping).
+                manager.jog_continue(mid, key)
+                return None
             case m.JogRelease():
                 await run_in_threadpool(manager.jog_release, mid, key)
             case m.Hold(reason=reason):

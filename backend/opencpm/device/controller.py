@@ -4,18 +4,20 @@ Public surface (everything else is private; the machine manager, the API and the
 only this):
 
     Controller(port_url, profile, *, baud=115200, name="machine", poll_hz=10.0, reconnect=True,
-               jog_feed_cap=300.0, silence_timeout_s=3.0)
+               jog_feed_cap=300.0, silence_timeout_s=3.0, jog_keepalive_s=0.5)
     start()                    connect in the background; keeps reconnecting with back-off
     close()                    stop the I/O thread and close the port (idempotent)
     subscribe(callback) -> unsubscribe()   callback(DeviceEvent), run on the controller's
                                thread: keep it quick and do not wait in it for commands
     snapshot() -> ControllerSnapshot       consistent copy of the state; `.as_dict()` JSON-able
     wait_connected(timeout) -> bool ; wait_for_program(timeout) -> ProgramFinished | None
-    run_program(lines, line_numbers=None, trace=None, label="", *, send_and_wait=False)
+    run_program(lines, line_numbers=None, trace=None, label="", *, send_and_wait=False,
+                start=(0.0, 0.0))
     hold(reason=None) ; resume() ; stop() ; emergency_stop()
     unlock() ; set_work_zero() ; confirm_position() ; go_to_zero(feed) ; feed_override(percent)
     acknowledge_settings()
-    jog_step(dx, dy, feed) -> JogRequest ; jog_start(dir_x, dir_y, feed) ; jog_release()
+    jog_step(dx, dy, feed) -> JogRequest ; jog_start(dir_x, dir_y, feed) ; jog_continue()
+    jog_release()
     set_allowed_box(box | None) ; allowed_box()
 
 Every method is thread-safe. A command not allowed in the current state raises a
@@ -73,10 +75,12 @@ from .errors import (
     CommandFailed,
     DeviceError,
     InvalidState,
+    NotAtProgramStart,
     NotConnected,
     PositionUntrusted,
     ProgramRejected,
     SettingsNotAcknowledged,
+    StoppedOnError,
     TransportError,
 )
 from .events import (
@@ -106,11 +110,16 @@ S = ControllerState
 
 DEFAULT_JOG_FEED_CAP = 300.0  # mm/min: manual moves with a patient on the machine stay slow
 JOG_DT_S = 0.04  # length of one continuous-jog increment, in seconds of motion (jogging.md)
+# A hold-to-run jog lives only while its keep-alives (jog_continue, every 250 ms from the
+# browser) arrive: a lost release message must not leave the machine jogging (heartbeats keep
+# the control lease, not the jog). Two missed keep-alives end it.
+JOG_KEEPALIVE_S = 0.5
 BANNER_WAIT_S = 0.3  # then a soft reset asks for one (an UNO's own, after DTR, may come later)
 BANNER_SETTLE_S = 0.1  # quiet time after a banner: a second one (boot + our reset) may follow
 RESET_BANNER_WAIT_S = 3.0
 COMMAND_TIMEOUT_S = 3.0
 SILENCE_TIMEOUT_S = 3.0  # no byte for this long while polling: "controller not answering"
+CLOSE_JOG_WAIT_S = 0.5  # close(): how long to wait for the in-flight jog line's `ok`
 HOLD_TIMEOUT_S = 15.0  # a clean stop that never reaches Hold:0 falls back to a reset
 BACKOFF_S = (0.2, 0.5, 1.0, 2.0, 5.0)
 # Alarms after which GRBL's position can no longer be trusted (hard limit, reset in motion,
@@ -180,6 +189,9 @@ class ControllerSnapshot:
     planner_blocks: int
     settings: dict[int, float] = field(default_factory=dict)
     link_error: str | None = None  # why the last connection attempt or link failed
+    # A run or jog is under way or the last report said the machine moves: true also in the
+    # `error` state ("not answering"), where the state alone says nothing about motion.
+    moving: bool = False
 
     @property
     def can_run(self) -> bool:
@@ -220,6 +232,7 @@ class _JogTag:
 class _ContinuousJog:
     direction: tuple[float, float]
     feed: float  # mm/min, already capped
+    deadline: float  # monotonic time: no keep-alive by then -> the jog is cancelled
     released: bool = False
 
 
@@ -244,6 +257,7 @@ class Controller:
         reconnect: bool = True,
         jog_feed_cap: float = DEFAULT_JOG_FEED_CAP,
         silence_timeout_s: float = SILENCE_TIMEOUT_S,
+        jog_keepalive_s: float = JOG_KEEPALIVE_S,
     ) -> None:
         if not 1.0 <= poll_hz <= 20.0:
             raise ValueError("poll_hz must be between 1 and 20 (GRBL: no more than 5-10 Hz)")
@@ -254,6 +268,9 @@ class Controller:
         self.poll_interval = 1.0 / poll_hz
         self.jog_feed_cap = min(jog_feed_cap, profile.max_rate())
         self.silence_timeout_s = silence_timeout_s
+        if not 0.1 <= jog_keepalive_s <= 2.0:
+            raise ValueError("jog_keepalive_s must be between 0.1 and 2 seconds")
+        self.jog_keepalive_s = jog_keepalive_s
         self._transport = Transport(port_url, baud)
 
         self._lock = threading.RLock()
@@ -301,6 +318,7 @@ class Controller:
         self._next_poll = 0.0
         self._poll_seq = 0  # number of `?` sent; a report answers the oldest outstanding one
         self._status_seq = 0  # the poll number the last report answered
+        self._poll_queued = False  # a forced request waits for the outstanding one's report
 
         # runs, stops, jogs
         self._run: _Run | None = None
@@ -308,6 +326,7 @@ class Controller:
         self._expected_reset: str | None = None  # "stop" | "emergency" | "unlock" | "connect"
         self._stop_hold_seq: int | None = None  # waiting for Hold:0 in a report after this poll
         self._stop_deadline = 0.0
+        self._error_stop = False  # the clean stop after a mid-stream error is under way
         self._jog: _ContinuousJog | None = None
         self._jog_pending: deque[tuple[str, tuple[float, float]]] = deque()
         self._jog_in_flight: _JogTag | None = None
@@ -333,18 +352,24 @@ class Controller:
 
     def close(self) -> None:
         """Stop the I/O thread and release the port. A machine still running or jogging is
-        held first (`!`, and 0x85 for a jog) so that nothing moves unattended; the run ends
-        with outcome `stopped`."""
+        held first so that nothing moves unattended; the run ends with outcome `stopped`.
+        A jog is cancelled the ghost-free way (0x85 after the in-flight jog line's `ok`,
+        waited for briefly); if that `ok` does not come, `!` and a soft reset make sure the
+        line never runs (the position is then lost, as after any reset in motion)."""
+        wait_for_jog = False
         with self._lock:
             if self._connected:
                 try:
                     if self._jog_active_locked():
-                        self._write_locked(p.Realtime.JOG_CANCEL)
+                        self._cancel_jog_locked()
+                        wait_for_jog = self._jog_cancel_pending
                     elif self._grbl_state == "Run" or (self._run is not None and not self._run.finished):
                         self._send_hold_locked()
                 except NotConnected:
-                    pass
+                    wait_for_jog = False
                 self._halt_run_locked(Outcome.STOPPED, "the controller was closed")
+        if wait_for_jog:
+            self._finish_jog_cancel_before_close()
         self._closing.set()
         thread = self._thread
         if thread is not None and thread is not threading.current_thread():
@@ -356,6 +381,25 @@ class Controller:
                 self._connected = False
             self._set_state_locked(S.DISCONNECTED, "closed")
         self._dispatch()
+
+    def _finish_jog_cancel_before_close(self) -> None:
+        deadline = time.monotonic() + CLOSE_JOG_WAIT_S
+        thread = self._thread
+        can_wait = self._waits_allowed() and thread is not None and thread.is_alive()
+        while can_wait and time.monotonic() < deadline:
+            with self._lock:
+                if not self._jog_cancel_pending or not self._connected:
+                    return
+            time.sleep(0.005)
+        with self._lock:
+            if not self._jog_cancel_pending or not self._connected:
+                return
+            try:
+                self._send_hold_locked()
+                self._soft_reset_locked("emergency")
+            except NotConnected:
+                return
+            self._mark_untrusted_locked("the controller was closed while a jog line was unanswered")
 
     def __enter__(self) -> Controller:
         self.start()
@@ -449,6 +493,7 @@ class Controller:
                 planner_blocks=self._planner_blocks,
                 settings=dict(self._settings),
                 link_error=self._link_error,
+                moving=self._motion_active_locked(),
             )
 
     # =========================================================================================
@@ -463,9 +508,15 @@ class Controller:
         label: str = "",
         *,
         send_and_wait: bool = False,
+        start: tuple[float, float] = (0.0, 0.0),
     ) -> None:
         """Stream a validated program (cleaned lines, e.g. `Toolpath.lines`). Returns at once;
-        follow it with Progress / ProgramFinished events or `wait_for_program`."""
+        follow it with Progress / ProgramFinished events or `wait_for_program`.
+
+        `start` is the point (work coordinates, mm) the program's limit proof started from:
+        the workpiece zero for everything `motion.envelope.check` proves. A program is only
+        streamed from there (within half a motor step): its first move, its G91 moves and its
+        I/J arcs all depend on where it starts (NotAtProgramStart otherwise)."""
         stream = ProgramStream(
             list(lines), line_numbers, trace, send_and_wait=send_and_wait, label=label, preamble=True
         )
@@ -473,27 +524,48 @@ class Controller:
             raise ProgramRejected("the program has no lines to send")
         with self._lock:
             self._require_ready_to_move("run a program")
+            at_start = self._at_start_locked(start)
+        if not at_start and self._waits_allowed():
+            # The last report may predate the end of the previous move (e.g. right after go
+            # to zero): judge from a report requested now.
+            self._wait_fresh_status(0.5)
+        with self._lock:
+            self._require_ready_to_move("run a program")
+            self._require_at_start(start)
             self._require_inside_allowed_box("run a program")
             stream.check_fits(self._channel.rx_size)
             self._start_run_locked(stream)
         self._dispatch_if_idle_thread()
 
     def go_to_zero(self, feed: float) -> None:
-        """Move in a straight line to the workpiece zero at `feed` (capped to the max rate)."""
-        feed = _positive_feed(feed, self.profile.max_rate())
+        """Move in a straight line to the workpiece zero at `feed`, capped to the jog feed cap
+        (an unscripted move, often with the patient on the machine: as slow as a jog).
+
+        Only from inside the allowed box: the box is convex and holds the zero, so the
+        straight line stays inside it. From outside, jog back in first (jogs toward the box
+        are allowed)."""
+        feed = _positive_feed(feed, self.jog_feed_cap)
         with self._lock:
             self._require_ready_to_move("go to zero")
-            self._start_run_locked(ProgramStream([f"G21G90G1X0Y0F{_fmt(feed)}"], label="go to zero"))
+            self._require_inside_allowed_box("go to zero")
+            self._start_run_locked(
+                ProgramStream([f"G21G90G1X0Y0F{_fmt(feed)}"], label="go to zero", preamble=True)
+            )
         self._dispatch_if_idle_thread()
 
     def hold(self, reason: str | None = None) -> None:
         """Feed hold: decelerate and keep the position. While jogging: cancel the jog."""
         with self._lock:
             self._require_connected()
-            if self._state not in (S.RUNNING, S.JOGGING, S.HOLDING):
+            moving = self._motion_active_locked()
+            if self._state not in (S.RUNNING, S.JOGGING, S.HOLDING) and not moving:
                 raise InvalidState(f"nothing to hold: the machine is {self._state.value}")
             self._hold_reason = reason or "operator hold"
-            if self._jog_active_locked():
+            if self._unresponsive and moving:
+                # GRBL's answers are not reaching us ("not answering"), but our bytes may still
+                # reach GRBL: send every stop byte now, without waiting for any answer (D4).
+                self._hold_blind_locked()
+            elif self._jog_active_locked():
                 self._cancel_jog_locked()
             elif self._run is not None and not self._run.finished:
                 self._run.stream.paused = True
@@ -508,10 +580,35 @@ class Controller:
             self._update_state_locked(self._hold_reason)
         self._dispatch_if_idle_thread()
 
+    def _motion_active_locked(self) -> bool:
+        """A run or a jog is under way, or the last report said the machine moves."""
+        return (
+            (self._run is not None and not self._run.finished)
+            or self._jog_active_locked()
+            or self._grbl_state in ("Run", "Jog", "Home")
+            or (self._grbl_state == "Hold" and self._grbl_sub != 0)
+        )
+
+    def _hold_blind_locked(self) -> None:
+        """Hold with no answer to wait for: `!` (a hold; during a jog GRBL takes it as a jog
+        cancel), then 0x85 for a jog. A jog line still unanswered gets a second 0x85 after its
+        `ok`, if that ever arrives (it would otherwise run as a ghost jog)."""
+        jogging = self._jog_active_locked()
+        if self._run is not None and not self._run.finished:
+            self._run.stream.paused = True
+        self._send_hold_locked()
+        if jogging:
+            self._jog = None
+            self._jog_pending.clear()
+            self._write_locked(p.Realtime.JOG_CANCEL)
+            self._jog_cancel_pending = self._jog_in_flight is not None
+
     def resume(self) -> None:
         """Resume after a hold (`~`); lines held back by the hold are sent again."""
         with self._lock:
             self._require_connected()
+            if self._error_stop:
+                raise StoppedOnError("the program stopped on an error; only stop is possible")
             if self._state is not S.HOLDING and self._state is not S.DOOR:
                 raise InvalidState(f"nothing to resume: the machine is {self._state.value}")
             if self._stop_hold_seq is not None or self._expected_reset is not None:
@@ -534,6 +631,8 @@ class Controller:
             self._require_connected()
             if self._state in (S.ALARM, S.CONNECTING):
                 raise InvalidState(f"cannot stop cleanly in {self._state.value}: use unlock or emergency stop")
+            if self._stop_hold_seq is not None or self._expected_reset == "stop":
+                return  # a clean stop is already under way (e.g. the one after an error)
             running = self._run is not None and not self._run.finished
             in_motion = self._grbl_state in ("Run", "Jog", "Home") or (
                 self._grbl_state == "Hold" and self._grbl_sub != 0
@@ -545,8 +644,7 @@ class Controller:
                 # a reset while moving would raise ALARM:3 and lose the position.
                 if self._grbl_state != "Hold":
                     self._send_hold_locked()
-                self._poll_now_locked(force=True)
-                self._stop_hold_seq = self._poll_seq
+                self._stop_hold_seq = self._poll_now_locked(force=True)
                 self._stop_deadline = time.monotonic() + HOLD_TIMEOUT_S
             else:
                 self._soft_reset_locked("stop")
@@ -659,7 +757,7 @@ class Controller:
             self._hold_reason = ""
             base = self._jog_base_locked()
             requested = (base[0] + dx, base[1] + dy)
-            target = _snap_into(self.allowed_box(), requested)
+            target = _rounded_target(base, _clamp_jog(self.allowed_box(), base, requested))
             clamped = abs(target[0] - requested[0]) > 1e-9 or abs(target[1] - requested[1]) > 1e-9
             line = self._jog_line(base, target, feed)
             if line is not None:
@@ -672,7 +770,9 @@ class Controller:
 
     def jog_start(self, dir_x: float, dir_y: float, feed: float) -> None:
         """Hold-to-run jog in direction (dir_x, dir_y) until `jog_release()` (or the edge of
-        the allowed box): short increments, one unacknowledged line at a time."""
+        the allowed box): short increments, one unacknowledged line at a time. Keep it alive
+        with `jog_continue()` at least every `jog_keepalive_s` (0.5 s): without one it is
+        cancelled as if released."""
         norm = math.hypot(dir_x, dir_y) if math.isfinite(dir_x) and math.isfinite(dir_y) else 0.0
         if norm == 0.0:
             raise InvalidState("the jog direction must be a non-zero vector")
@@ -681,10 +781,20 @@ class Controller:
             self._require_jog_allowed(continuous=True)
             self._hold_reason = ""
             self._jog_target = self._jog_base_locked()
-            self._jog = _ContinuousJog((dir_x / norm, dir_y / norm), feed)
+            self._jog = _ContinuousJog((dir_x / norm, dir_y / norm), feed,
+                                       time.monotonic() + self.jog_keepalive_s)
             self._pump_jog_locked()
             self._update_state_locked("jog")
         self._dispatch_if_idle_thread()
+
+    def jog_continue(self) -> None:
+        """Keep a hold-to-run jog going for another `jog_keepalive_s` (the button is still
+        held). InvalidState when no hold-to-run jog is active (it was released or expired)."""
+        with self._lock:
+            jog = self._jog
+            if jog is None or jog.released:
+                raise InvalidState("no hold-to-run jog is active (released, expired or stopped)")
+            jog.deadline = time.monotonic() + self.jog_keepalive_s
 
     def jog_release(self) -> None:
         """End a hold-to-run (or any) jog: 0x85 after the last jog line's `ok`. Idempotent."""
@@ -716,6 +826,30 @@ class Controller:
                 "re-zero or confirm the position first"
             )
 
+    def _half_step(self) -> float:
+        return 0.5 / min(self.profile.grbl.steps_per_mm_x, self.profile.grbl.steps_per_mm_y)
+
+    def _at_start_locked(self, start: tuple[float, float]) -> bool:
+        work = self._tracker.work
+        tolerance = self._half_step() + 1e-6
+        return work is not None and abs(work[0] - start[0]) <= tolerance and abs(work[1] - start[1]) <= tolerance
+
+    def _require_at_start(self, start: tuple[float, float]) -> None:
+        """Refuse a run unless the machine is where the program's proof started (D1)."""
+        work = self._tracker.work
+        if work is None:
+            raise PositionUntrusted("cannot run a program: no position reported yet")
+        if self._at_start_locked(start):
+            return
+        if abs(start[0]) < 1e-9 and abs(start[1]) < 1e-9:
+            origin, remedy = "the workpiece zero", "go to zero first"
+        else:
+            origin, remedy = f"X{start[0]:.3f} Y{start[1]:.3f}", "move there first"
+        raise NotAtProgramStart(
+            f"the program was checked from {origin}; the machine is at "
+            f"X{work[0]:.3f} Y{work[1]:.3f}: {remedy}"
+        )
+
     def _require_inside_allowed_box(self, what: str) -> None:
         """A program was proven from the workpiece zero, and its first move goes from wherever
         the machine is: refuse to start from outside the allowed box (e.g. after the limits were
@@ -724,8 +858,7 @@ class Controller:
         if work is None:
             raise PositionUntrusted(f"cannot {what}: no position reported yet")
         box = self.allowed_box()
-        half_step = 0.5 / min(self.profile.grbl.steps_per_mm_x, self.profile.grbl.steps_per_mm_y)
-        if not box.contains(work[0], work[1], tolerance=half_step):
+        if not box.contains(work[0], work[1], tolerance=self._half_step()):
             raise PositionUntrusted(
                 f"cannot {what}: the machine is at X{work[0]:.3f} Y{work[1]:.3f}, outside the "
                 f"allowed region (X {box.x_min:.1f}..{box.x_max:.1f}, Y {box.y_min:.1f}..{box.y_max:.1f} mm); "
@@ -770,8 +903,7 @@ class Controller:
         with self._lock:
             if not self._connected:
                 return
-            self._poll_now_locked(force=True)
-            wanted = self._poll_seq
+            wanted = self._poll_now_locked(force=True)
         if not self._waits_allowed():
             return
         deadline = time.monotonic() + timeout
@@ -799,13 +931,37 @@ class Controller:
         self._hold_sent = True
         self._write_locked(p.Realtime.FEED_HOLD)
 
-    def _poll_now_locked(self, force: bool = False) -> None:
-        if force or self._poll_sent_at is None:
+    def _begin_error_stop_locked(self, reason: str) -> None:
+        """The clean stop after a mid-stream error: `!` (also in Idle: GRBL then holds before
+        starting what it buffered), a report asked for after it showing Hold:0 (or Idle), then
+        0x18 flushes the RX buffer and the planner. Position kept, no alarm; resume refused."""
+        self._error_stop = True
+        self._hold_reason = f"{reason}: stopping"
+        if self._grbl_state != "Alarm":
+            self._send_hold_locked()
+        self._stop_hold_seq = self._poll_now_locked(force=True)
+        self._stop_deadline = time.monotonic() + HOLD_TIMEOUT_S
+
+    def _poll_now_locked(self, force: bool = False) -> int:
+        """Ask for a status report now. Returns the number of the request whose report the
+        caller must wait for. One request outstanding, always (D10): with one in flight, a
+        forced request is queued and sent as soon as that report arrives (a report to a `?`
+        sent before a hold must not count as showing the hold)."""
+        if self._poll_sent_at is None:
             self._send_poll_locked(time.monotonic())
+            return self._poll_seq
+        if force:
+            self._poll_queued = True
+            return self._poll_seq + 1
+        return self._poll_seq
 
     def _start_run_locked(self, stream: ProgramStream) -> None:
+        # GRBL keeps a feed override from one run to the next (200 % in run 1 would make run 2
+        # twice as fast as planned): every run starts at 100 % (0x90, a realtime byte).
+        self._write_locked(p.Realtime.FEED_OVR_RESET)
         self._run = _Run(stream)
         self._hold_reason = ""
+        self._error_stop = False
         self._emit_locked(Progress(label=stream.label, lines_acked=0, lines_total=stream.lines_total, source_line=None))
         self._update_state_locked(f"running {stream.label or 'program'}")
         self._pump_locked()
@@ -883,12 +1039,11 @@ class Controller:
             base = self._jog_target or self._jog_base_locked()
             step = jog.feed / 60.0 * JOG_DT_S
             wanted = (base[0] + jog.direction[0] * step, base[1] + jog.direction[1] * step)
-            target = _snap_into(self.allowed_box(), wanted)
+            target = _rounded_target(base, _clamp_jog(self.allowed_box(), base, wanted))
             line = self._jog_line(base, target, jog.feed)
             if line is None:
                 return  # at the edge of the allowed box: the machine stops there
-            moved = (base[0] + _trunc3(target[0] - base[0]), base[1] + _trunc3(target[1] - base[1]))
-            self._jog_pending.append((line, moved))
+            self._jog_pending.append((line, target))
         if not self._jog_pending:
             return
         line, target = self._jog_pending[0]
@@ -917,8 +1072,7 @@ class Controller:
     def _send_jog_cancel_locked(self) -> None:
         self._jog_cancel_pending = False
         self._write_locked(p.Realtime.JOG_CANCEL)
-        self._poll_now_locked(force=True)
-        self._jog_idle_seq = self._poll_seq
+        self._jog_idle_seq = self._poll_now_locked(force=True)
 
     def _drop_jog_locked(self) -> None:
         """Forget jog bookkeeping (a reset follows, which flushes GRBL anyway)."""
@@ -1175,6 +1329,12 @@ class Controller:
                 self._emit_locked(MessageEvent(text="the controller is not answering", level="warning"))
                 self._drop_jog_locked()
             self._update_state_locked("controller not answering" if silent else "controller answering again")
+        jog = self._jog
+        if jog is not None and not jog.released and now > jog.deadline:
+            self._hold_reason = f"hold-to-run jog expired: no keep-alive for {self.jog_keepalive_s:g} s"
+            self._emit_locked(MessageEvent(text=self._hold_reason, level="warning"))
+            self._cancel_jog_locked()
+            self._update_state_locked(self._hold_reason)
         if self._stop_hold_seq is not None and now > self._stop_deadline:
             self._stop_hold_seq = None
             self._emit_locked(MessageEvent(text="hold did not complete: resetting", level="warning"))
@@ -1182,6 +1342,7 @@ class Controller:
         self._pump_locked()
 
     def _send_poll_locked(self, now: float) -> None:
+        self._poll_queued = False
         self._write_locked(p.Realtime.STATUS)
         self._poll_sent_at = now
         self._poll_seq += 1
@@ -1214,6 +1375,8 @@ class Controller:
             self._jog_in_flight = None
             self._jog_target = None
             self._stop_hold_seq = None
+            self._error_stop = False
+            self._poll_queued = False
             self._expected_reset = None
             self._unresponsive = False
             if was_moving:
@@ -1302,11 +1465,10 @@ class Controller:
             err = answer.error
             self._last_error = ErrorEvent(line=err.line, code=err.code, meaning=err.message, text=text)
             self._emit_locked(self._last_error)
-            # Lines already in GRBL's buffer would still run: hold the machine.
-            if self._grbl_state == "Run" or not self._channel.empty:
-                self._send_hold_locked()
-                self._hold_reason = f"error on line {err.line}"
-            self._poll_now_locked()
+            # Lines after the failed one may already be in GRBL's RX buffer or planner; none
+            # of them may ever run. Whatever the last report said (it may be a stale Idle with
+            # the planner still moving), complete the clean stop at once: hold, Hold:0, reset.
+            self._begin_error_stop_locked(f"error on line {err.line}")
             self._finish_run_locked(Outcome.ERROR, stream.halt_reason)
             return
         if answer.index >= 0 and current:
@@ -1360,6 +1522,8 @@ class Controller:
             self._pump_jog_locked()
         if asked_at is not None and self._answers_lost(status, asked_at, now):
             self._recover_lost_answers()
+        if self._poll_queued and self._poll_sent_at is None and self._connected:
+            self._send_poll_locked(now)
 
     def _answers_lost(self, status: p.Status, asked_at: float, now: float) -> bool:
         """True when lines are still waiting for an answer that can no longer come: reports
@@ -1410,6 +1574,7 @@ class Controller:
         self._halt_run_locked(outcome, f"ALARM:{alarm.code}: {alarm.meaning}", event)
         self._drop_jog_locked()
         self._stop_hold_seq = None
+        self._error_stop = False
 
     def _on_banner(self, banner: p.Banner) -> None:
         expected, self._expected_reset = self._expected_reset, None
@@ -1418,7 +1583,9 @@ class Controller:
         self._fail_in_flight_locked("the controller reset")
         self._tracker.reset()
         self._poll_sent_at = None
+        self._poll_queued = False
         self._stop_hold_seq = None
+        self._error_stop = False
         self._drop_jog_locked()
         self._jog_target = None
         self._hold_reason = ""
@@ -1493,13 +1660,35 @@ def _trunc3(value: float) -> float:
     return math.trunc(value * 1000.0 + (1e-6 if value > 0 else -1e-6)) / 1000.0
 
 
+def _rounded_target(base: tuple[float, float], target: tuple[float, float]) -> tuple[float, float]:
+    """The point a jog line really reaches: its offsets are written truncated to 3 decimals."""
+    return (base[0] + _trunc3(target[0] - base[0]), base[1] + _trunc3(target[1] - base[1]))
+
+
 def _fmt(value: float) -> str:
     text = f"{value:.3f}".rstrip("0").rstrip(".")
     return "0" if text in ("-0", "") else text
 
 
-def _snap_into(box: Box, point: tuple[float, float]) -> tuple[float, float]:
-    return box.clamp(point[0], point[1])
+def _clamp_jog(box: Box, base: tuple[float, float], wanted: tuple[float, float]) -> tuple[float, float]:
+    """Where a jog from `base` toward `wanted` may end: along the requested vector, scaled
+    down to where it would leave the allowed box (never clamped axis by axis, which would add
+    a move on an axis nobody asked for).
+
+    From outside the box (e.g. after the limits were narrowed) each axis may only approach the
+    box or stay where it is: the region is the box stretched to include `base`, so a move that
+    would increase the distance to the box on any axis is scaled to nothing."""
+    lows = (min(box.x_min, base[0]), min(box.y_min, base[1]))
+    highs = (max(box.x_max, base[0]), max(box.y_max, base[1]))
+    scale = 1.0
+    for axis in (0, 1):
+        delta = wanted[axis] - base[axis]
+        if delta > 0:
+            scale = min(scale, (highs[axis] - base[axis]) / delta)
+        elif delta < 0:
+            scale = min(scale, (lows[axis] - base[axis]) / delta)
+    scale = max(scale, 0.0)
+    return (base[0] + (wanted[0] - base[0]) * scale, base[1] + (wanted[1] - base[1]) * scale)
 
 
 __all__ = [

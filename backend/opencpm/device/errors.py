@@ -43,6 +43,21 @@ class PositionUntrusted(InvalidState):
     kind = "position_untrusted"
 
 
+class NotAtProgramStart(InvalidState):
+    """A program's limit proof starts at one point (the workpiece zero): the machine is elsewhere.
+
+    G91 moves and G90 I/J arcs depend on where they start, and `motion.envelope.check` counts
+    the start point itself, so a program streamed from anywhere else runs unproven moves."""
+
+    kind = "not_at_start"
+
+
+class StoppedOnError(InvalidState):
+    """The program stopped on an error: what GRBL still had buffered must never run."""
+
+    kind = "stopped_on_error"
+
+
 class ProgramRejected(DeviceError):
     """The program cannot be streamed as given (empty, a line too long for the RX buffer...)."""
 

@@ -10,9 +10,10 @@ out — so that it can later run as a separate machine agent next to the machine
     view(id) -> dict                                 live state, JSON-able (replayed on join)
     watch(id, callback) -> unsubscribe               callback(MachineUpdate) on the event loop
     take_control(id, client) ; release_control(id, key) ; heartbeat(id, key) -> bool
-    hold / resume / stop / emergency_stop / jog_step / jog_start / jog_release (id, key, ...)
+    hold / resume / stop / emergency_stop / jog_step / jog_start / jog_continue / jog_release
+                                                     (id, key, ...)
     go_to_zero(id, key, feed) ; feed_override(id, key, percent)
-    run_program(id, lines, ..., owner=) ; set_patient_context(id, side=, allowed_box=)
+    run_program(id, lines, ..., owner=, start=(0, 0)) ; set_patient_context(id, side=, allowed_box=)
     unlock / set_work_zero / confirm_position / acknowledge_settings (id, owner=)
     firmware_settings(id) -> dict ; set_side(id, side) ; holder(id) ; is_controller(id, key)
 
@@ -25,10 +26,12 @@ the machine. Runs need a live controller: a program never streams unsupervised.
 
 Watchdog. A thread checks every lease every 50 ms. When a lease lapses (no heartbeat for
 `lease_timeout_s`: tab closed, network lost, socket dropped and not back in time) while the
-machine runs or jogs, the controller is held (a jog is cancelled) with the reason, a
+machine runs or jogs (also while the controller is flagged "not answering" with a run or jog
+under way), the controller is held (a jog is cancelled) with the reason, a
 `ControlLapsed` event is published (the API records it in the database) and the lease stays
 vacant: nothing resumes by itself, an operator must take control and resume. The thread is not
-the event loop on purpose: a busy loop must not delay a safety hold.
+the event loop on purpose: a busy loop must not delay a safety hold. The lease timeout is at
+most 0.9 s (ValueError otherwise): "held within one second" is a promise, not a default.
 
 Events. Controller events arrive on each controller's I/O thread; they are enriched (joint
 angles for status reports, from the motion kinematics: the browser never recomputes them) and
@@ -60,6 +63,15 @@ log = logging.getLogger(__name__)
 S = ControllerState
 WATCHDOG_INTERVAL_S = 0.05
 MOVING_STATES = frozenset({S.RUNNING, S.JOGGING})
+# The watchdog must hold within one second of the last heartbeat: the lease timeout plus its
+# 50 ms check must stay below that, whatever the configuration allows.
+MAX_LEASE_TIMEOUT_S = 0.9
+
+
+def _is_moving(snap: ControllerSnapshot) -> bool:
+    """Running or jogging, also while the controller is flagged "not answering" (`error`):
+    GRBL may well be moving then, and a lapsed lease must still hold it."""
+    return snap.state in MOVING_STATES or (snap.state is S.ERROR and snap.moving)
 
 
 # ---- errors -----------------------------------------------------------------------------------
@@ -192,6 +204,11 @@ class MachineManager:
         poll_hz: float = 10.0,
         controller_options: dict[str, Any] | None = None,
     ) -> None:
+        if not lease_timeout_s <= MAX_LEASE_TIMEOUT_S:
+            raise ValueError(
+                f"the control lease timeout is {lease_timeout_s:g} s: at most {MAX_LEASE_TIMEOUT_S:g} s "
+                "is allowed, so that a silent controller's machine is held within one second"
+            )
         self.auto_connect = auto_connect
         self.lease_timeout_s = lease_timeout_s
         self.poll_hz = poll_hz
@@ -330,7 +347,7 @@ class MachineManager:
         if controller is None:
             return
         snap = controller.snapshot()
-        if snap.state in MOVING_STATES or snap.program is not None:
+        if _is_moving(snap) or snap.program is not None:
             raise MachineBusy(f"cannot {what}: {machine.config.name} is {snap.state.value}"
                               + (" a program" if snap.program is not None else "") + "; stop it first")
 
@@ -449,8 +466,9 @@ class MachineManager:
             if not machine.lease.is_holder(client_key):
                 raise NotController("you do not control this machine")
             controller = machine.controller
-            state = controller.snapshot().state if controller is not None else S.DISCONNECTED
-            if state in MOVING_STATES:
+            snap = controller.snapshot() if controller is not None else None
+            state = snap.state if snap is not None else S.DISCONNECTED
+            if snap is not None and _is_moving(snap):
                 raise MachineBusy(f"cannot release control while {machine.config.name} is "
                                   f"{state.value}: hold or stop it first, or let another "
                                   "operator take control")
@@ -498,7 +516,7 @@ class MachineManager:
             held = False
             reason = (f"control lease lapsed: no heartbeat from {lapsed.client.username} "
                       f"for {silence or 0.0:.2f} s")
-            if controller is not None and state in MOVING_STATES:
+            if controller is not None and snap is not None and _is_moving(snap):
                 try:
                     controller.hold(reason)
                     held = True
@@ -563,6 +581,10 @@ class MachineManager:
     def jog_start(self, machine_id: int, client_key: str, dir_x: float, dir_y: float, feed: float) -> None:
         self._controlled(machine_id, client_key).jog_start(dir_x, dir_y, feed)
 
+    def jog_continue(self, machine_id: int, client_key: str) -> None:
+        """Keep the caller's hold-to-run jog alive (every 250 ms while the button is held)."""
+        self._controlled(machine_id, client_key).jog_continue()
+
     def jog_release(self, machine_id: int, client_key: str) -> None:
         self._controlled(machine_id, client_key).jog_release()
 
@@ -572,9 +594,12 @@ class MachineManager:
     def run_program(
         self, machine_id: int, lines: Sequence[str], line_numbers: Sequence[int] | None = None,
         trace: Sequence[Any] | None = None, label: str = "", *, owner: str,
+        start: tuple[float, float] = (0.0, 0.0),
     ) -> None:
-        """Stream a validated program; the caller's login session must control the machine."""
-        self._for_owner(machine_id, owner, need_lease=True).run_program(lines, line_numbers, trace, label)
+        """Stream a validated program; the caller's login session must control the machine.
+        `start`: where its limit proof started (the workpiece zero); see Controller.run_program."""
+        self._for_owner(machine_id, owner, need_lease=True).run_program(
+            lines, line_numbers, trace, label, start=start)
 
     def go_to_zero(self, machine_id: int, client_key: str, feed: float) -> None:
         self._controlled(machine_id, client_key).go_to_zero(feed)

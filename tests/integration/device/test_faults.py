@@ -113,7 +113,10 @@ def test_clean_stop_keeps_the_position_and_raises_no_alarm(make_sim, make_contro
     snap = controller.snapshot()
     assert snap.position_trusted and snap.last_alarm is None
     assert abs(snap.machine[0] - sim.position[0]) < 1e-6 and abs(snap.machine[1] - sim.position[1]) < 1e-6
-    controller.run_program(["G1X0Y0F1000"])  # runnable at once
+    controller.go_to_zero(300.0)  # runnable at once (programs run from the zero only)
+    assert controller.wait_for_program(20.0).outcome is Outcome.COMPLETED
+    wait_until(lambda: controller.snapshot().state is ControllerState.IDLE, 5.0)
+    controller.run_program(["G1X1F600", "G1X0"])
     assert controller.wait_for_program(20.0).outcome is Outcome.COMPLETED
 
 

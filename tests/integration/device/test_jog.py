@@ -14,6 +14,32 @@ from opencpm.motion.geometry import Box
 STEP_MM = 1 / 25
 
 
+class KeepAlive:
+    """Sends `jog_continue` every 250 ms while a hold-to-run button is "held" (like the
+    browser); stops when the block ends or the jog is gone."""
+
+    def __init__(self, controller, period: float = 0.25) -> None:
+        self.controller = controller
+        self.period = period
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def _run(self) -> None:
+        while not self._stop.wait(self.period):
+            try:
+                self.controller.jog_continue()
+            except InvalidState:
+                return
+
+    def __enter__(self) -> KeepAlive:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        self._thread.join()
+
+
 class PositionRecorder:
     """Samples the simulator's true machine position every few ms in a thread."""
 
@@ -53,10 +79,11 @@ def test_continuous_jog_stops_within_half_a_second_of_release_and_never_moves_ag
     controller = make_controller(sim, poll_hz=10.0)
     with PositionRecorder(sim) as recorder:
         controller.jog_start(1.0, 0.0, 300.0)
-        wait_until(lambda: sim.position[0] > 1.0, 3.0)  # moving at speed (about 5 mm/s)
-        time.sleep(0.4)
-        released_at = time.monotonic()
-        controller.jog_release()
+        with KeepAlive(controller):
+            wait_until(lambda: sim.position[0] > 1.0, 3.0)  # moving at speed (about 5 mm/s)
+            time.sleep(0.4)
+            released_at = time.monotonic()
+            controller.jog_release()
         wait_until(lambda: controller.snapshot().state is ControllerState.IDLE, 3.0)
         stopped_x = sim.position[0]
         time.sleep(1.0)  # a ghost jog would move now
@@ -73,16 +100,20 @@ def test_continuous_jog_toward_a_limit_stops_at_it(make_sim, make_controller, wa
     sim = make_sim(time_factor=10.0)
     controller = make_controller(sim)
     controller.set_allowed_box(Box(x_min=-3.0, x_max=3.0, y_min=-2.0, y_max=2.0))
-    with PositionRecorder(sim, period=0.002) as recorder:
+    with PositionRecorder(sim, period=0.002) as recorder, KeepAlive(controller):
         controller.jog_start(1.0, 1.0, 300.0)
-        # It reaches the box's corner and stays there, though the button is still held.
-        wait_until(lambda: abs(sim.position[0] - 3.0) < 1e-6 and abs(sim.position[1] - 2.0) < 1e-6, 10.0)
+        # Along the requested diagonal it reaches the edge y = 2 at (2, 2) and stays there,
+        # though the button is still held: it does not slide along the edge to the corner
+        # (a move on X alone was never asked for).
+        wait_until(lambda: abs(sim.position[1] - 2.0) < 1e-6, 10.0)
         time.sleep(0.5)
+        assert controller.snapshot().state is ControllerState.JOGGING  # still held, not moving
         controller.jog_release()
         wait_until(lambda: controller.snapshot().state is ControllerState.IDLE, 3.0)
-    assert max(x for _, x, _ in recorder.samples) <= 3.0 + 1e-9
+    assert max(x for _, x, _ in recorder.samples) <= 2.0 + STEP_MM / 2
     assert max(y for _, _, y in recorder.samples) <= 2.0 + 1e-9
-    assert (sim.position[0], sim.position[1]) == pytest.approx((3.0, 2.0), abs=1e-6)
+    assert all(abs(x - y) <= STEP_MM + 1e-9 for _, x, y in recorder.samples), "on the diagonal"
+    assert (sim.position[0], sim.position[1]) == pytest.approx((2.0, 2.0), abs=STEP_MM / 2 + 1e-6)
 
 
 def test_a_step_jog_beyond_the_limit_is_clamped_never_sent_raw(make_sim, make_controller, wait_until) -> None:
@@ -108,6 +139,9 @@ def test_jog_feed_is_capped_and_jogs_are_refused_while_running(make_sim, make_co
     controller = make_controller(sim)
     request = controller.jog_step(1.0, -1.0, 5000.0)
     assert request.line == "$J=G21G91X1Y-1F300"
+    wait_until(lambda: controller.snapshot().state is ControllerState.IDLE, 5.0)
+    controller.go_to_zero(300.0)
+    controller.wait_for_program(5.0)
     wait_until(lambda: controller.snapshot().state is ControllerState.IDLE, 5.0)
     controller.run_program(["G1X20F300", "G1X0"])
     with pytest.raises(InvalidState):
@@ -150,11 +184,117 @@ def test_hold_during_a_continuous_jog_cancels_it_promptly(make_sim, make_control
 
 
 def test_go_to_zero_after_jogging(make_sim, make_controller, wait_until) -> None:
-    sim = make_sim(time_factor=20.0)
+    sim = make_sim(time_factor=2.0)
     controller = make_controller(sim)
     controller.jog_step(6.0, -4.0, 300.0)
     wait_until(lambda: controller.snapshot().state is ControllerState.IDLE and sim.position[0] > 5.9, 10.0)
-    controller.go_to_zero(5000.0)  # capped to the machine's max rate
+    received = sim.stats.lines_received
+    controller.go_to_zero(5000.0)  # capped to the jog feed cap: an unscripted move stays slow
+    wait_until(lambda: controller.snapshot().state is ControllerState.RUNNING, 2.0)
+    wait_until(lambda: (controller.snapshot().feed or 0) > 0, 2.0)
+    assert controller.snapshot().feed <= 300.0 + 1e-6
     finished = controller.wait_for_program(10.0)
     assert finished.label == "go to zero" and finished.outcome.value == "completed"
     assert sim.position == (0.0, 0.0)
+    assert sim.stats.lines_received - received == 3  # modal preamble, the move, the drain
+
+
+def test_a_jog_from_outside_the_box_never_moves_an_axis_that_was_not_requested(
+        make_sim, make_controller, wait_until) -> None:
+    # D3: at Y=40 with the box narrowed to +-10, a +1 mm X request used to send
+    # `$J=G21G91X1Y-30F300` (each axis clamped on its own).
+    sim = make_sim(time_factor=20.0)
+    controller = make_controller(sim)
+    controller.jog_step(0.0, 40.0, 300.0)
+    wait_until(lambda: controller.snapshot().state is ControllerState.IDLE
+               and (controller.snapshot().work or (0, 0))[1] > 39.9, 15.0)
+    controller.set_allowed_box(Box(x_min=-10.0, x_max=10.0, y_min=-10.0, y_max=10.0))
+    sideways = controller.jog_step(1.0, 0.0, 300.0)
+    assert sideways.line == "$J=G21G91X1Y0F300" and sideways.target == (1.0, 40.0)
+    wait_until(lambda: controller.snapshot().state is ControllerState.IDLE
+               and (controller.snapshot().work or (0, 0))[0] > 0.9, 5.0)
+    assert sim.work_position[:2] == pytest.approx((1.0, 40.0), abs=1e-6)
+    away = controller.jog_step(0.0, 1.0, 300.0)  # farther from the box: nothing is sent
+    assert away.line is None and away.clamped
+    diagonal_away = controller.jog_step(-1.0, 1.0, 300.0)  # one axis away: the whole move is
+    assert diagonal_away.line is None
+    back = controller.jog_step(0.0, -45.0, 300.0)  # toward and into the box: up to its far edge
+    assert back.line == "$J=G21G91X0Y-45F300"
+    wait_until(lambda: controller.snapshot().state is ControllerState.IDLE
+               and (controller.snapshot().work or (0, 99))[1] < -4.9, 10.0)
+    over = controller.jog_step(4.0, -10.0, 300.0)  # now inside: scaled along the vector
+    assert over.target == pytest.approx((3.0, -10.0)) and over.line == "$J=G21G91X2Y-5F300"
+
+
+def test_a_continuous_jog_from_outside_the_box_only_approaches_it(make_sim, make_controller, wait_until) -> None:
+    sim = make_sim(time_factor=20.0)
+    controller = make_controller(sim)
+    controller.jog_step(0.0, 20.0, 300.0)
+    wait_until(lambda: controller.snapshot().state is ControllerState.IDLE
+               and (controller.snapshot().work or (0, 0))[1] > 19.9, 10.0)
+    controller.set_allowed_box(Box(x_min=-10.0, x_max=10.0, y_min=-10.0, y_max=10.0))
+    with PositionRecorder(sim, period=0.002) as recorder, KeepAlive(controller):
+        controller.jog_start(1.0, 0.0, 300.0)  # sideways: X moves, Y never does
+        wait_until(lambda: sim.position[0] >= 10.0 - 1e-6, 10.0)
+        time.sleep(0.2)
+        controller.jog_release()
+        wait_until(lambda: controller.snapshot().state is ControllerState.IDLE, 3.0)
+    assert all(y == pytest.approx(20.0, abs=1e-6) for _, _, y in recorder.samples)
+    assert max(x for _, x, _ in recorder.samples) <= 10.0 + 1e-6
+    received = sim.stats.lines_received
+    controller.jog_start(0.0, 1.0, 300.0)  # away from the box: nothing at all is sent
+    time.sleep(0.2)
+    controller.jog_release()
+    assert sim.stats.lines_received == received
+
+
+def test_a_continuous_jog_without_keep_alive_is_cancelled(make_sim, make_controller, wait_until) -> None:
+    # D6: heartbeats keep the lease, not the jog: a lost release must not jog forever.
+    sim = make_sim(time_factor=1.0)
+    controller = make_controller(sim)
+    with PositionRecorder(sim) as recorder:
+        started = time.monotonic()
+        controller.jog_start(1.0, 0.0, 300.0)
+        wait_until(lambda: controller.snapshot().state is ControllerState.IDLE
+                   and sim.position[0] > 0.5, 3.0)
+        stopped_x = sim.position[0]
+        time.sleep(0.5)
+    assert sim.position[0] == stopped_x, "no ghost move after the cancel"
+    assert recorder.last_motion_time() - started < 0.5 + 0.5  # expiry + the stop
+    assert "keep-alive" in controller.snapshot().hold_reason
+    with pytest.raises(InvalidState):
+        controller.jog_continue()  # expired: the browser is told to stop sending
+
+
+def test_keep_alives_keep_a_continuous_jog_going(make_sim, make_controller, wait_until) -> None:
+    sim = make_sim(time_factor=1.0)
+    controller = make_controller(sim)
+    controller.jog_start(0.0, 1.0, 300.0)
+    with KeepAlive(controller):
+        time.sleep(1.2)  # well past one keep-alive period
+        assert controller.snapshot().state is ControllerState.JOGGING
+        controller.jog_release()
+    wait_until(lambda: controller.snapshot().state is ControllerState.IDLE, 3.0)
+    assert sim.position[1] > 4.0  # about 5 mm/s for 1.2 s
+
+
+def test_close_during_a_continuous_jog_leaves_no_ghost_jog(make_sim, make_controller, wait_until) -> None:
+    # D9: while jogging, GRBL's planner is full and one jog line waits unanswered in its RX
+    # buffer; a 0x85 sent then would flush the planner and let that line run afterwards.
+    sim = make_sim(time_factor=1.0)
+    controller = make_controller(sim)
+    controller.jog_start(1.0, 0.0, 300.0)
+    with KeepAlive(controller):
+        wait_until(lambda: sim.position[0] > 1.0, 3.0)
+        time.sleep(0.2)
+        states: list[str] = []
+        with PositionRecorder(sim):
+            controller.close()
+            deadline = time.monotonic() + 0.8
+            while time.monotonic() < deadline:
+                states.append(sim.state)
+                time.sleep(0.002)
+    assert "Idle" in states
+    after_idle = states[states.index("Idle"):]
+    assert "Jog" not in after_idle, "a jog line ran after the cancel (ghost jog)"
+    assert sim.call(lambda g: (len(g.planner.blocks), len(g.rx))) == (0, 0)

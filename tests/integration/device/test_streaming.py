@@ -7,8 +7,15 @@ import time
 
 import pytest
 
-from opencpm.device.errors import PositionUntrusted, ProgramRejected
+from opencpm.device.errors import (
+    InvalidState,
+    NotAtProgramStart,
+    PositionUntrusted,
+    ProgramRejected,
+    StoppedOnError,
+)
 from opencpm.device.events import (
+    AlarmEvent,
     ControllerState,
     ErrorEvent,
     Outcome,
@@ -72,7 +79,7 @@ def test_send_and_wait_keeps_one_line_in_flight(make_sim, make_controller, wait_
     assert abs(sim.position[0] - end[0]) <= STEP_MM and abs(sim.position[1] - end[1]) <= STEP_MM
 
 
-def test_error_mid_stream_holds_stops_sending_and_reports_the_source_line(make_sim, make_controller, wait_until) -> None:
+def test_error_mid_stream_stops_cleanly_and_reports_the_source_line(make_sim, make_controller, wait_until) -> None:
     sim = make_sim(time_factor=10.0)
     controller = make_controller(sim)
     lines = ["G1X0Y0F600"] + [f"G1X{(i % 2) * 2 + 0.1 * i:.3f}Y{0.1 * i:.3f}" for i in range(1, 200)]
@@ -87,20 +94,69 @@ def test_error_mid_stream_holds_stops_sending_and_reports_the_source_line(make_s
     assert finished.errors[0].line == numbers[40]
     assert finished.lines_sent < len(lines)
 
-    # The machine is held (lines already in GRBL's buffer must not run on)...
+    # The clean stop completes by itself: hold, Hold:0, soft reset. No alarm, position kept,
+    # GRBL's buffers flushed, idle; nothing is sent after the error.
     controller.log.wait_for(StateChanged, lambda e: e.new is ControllerState.HOLDING, timeout=5.0)
-    wait_until(lambda: controller.snapshot().grbl_state == "Hold:0", 5.0)
+    wait_until(lambda: controller.snapshot().state is ControllerState.IDLE, 10.0)
     received = sim.stats.lines_received
     held_at = sim.position
     time.sleep(0.6)
     assert sim.stats.lines_received == received, "nothing is sent after the error"
-    assert sim.position == held_at, "the hold keeps the machine still"
-    # ...until the operator stops it cleanly: no alarm, position kept, idle.
-    controller.stop()
-    wait_until(lambda: controller.snapshot().state is ControllerState.IDLE, 10.0)
+    assert sim.position == held_at, "the machine stays still"
     snap = controller.snapshot()
     assert snap.last_alarm is None and snap.position_trusted
     assert abs(snap.machine[0] - sim.position[0]) < 1e-6
+    assert sim.call(lambda g: (len(g.planner.blocks), len(g.rx))) == (0, 0), "GRBL's buffers were flushed"
+
+
+def test_after_an_error_mid_stream_no_buffered_line_ever_runs(make_sim, make_controller, wait_until) -> None:
+    # D2/D8: after `error:N` the lines GRBL already buffered behind the failed one must never
+    # run. Here the failed line is followed by a far move (X40); slow short segments before it
+    # keep a stale report "Run"/"Idle" irrelevant: the stop sequence runs whatever it said.
+    sim = make_sim(time_factor=2.0)
+    controller = make_controller(sim)
+    lines = ["G1X1F300", "G1X1.5", "G99", "G1X40F1000", "G1Y40", "G1X0Y0"]
+    controller.run_program(lines, label="error then far")
+    finished = controller.wait_for_program(10.0)
+    assert finished is not None and finished.outcome is Outcome.ERROR
+    assert finished.errors[0].line == 3
+    wait_until(lambda: controller.snapshot().state in (ControllerState.HOLDING, ControllerState.IDLE), 5.0)
+    with pytest.raises(InvalidState):
+        controller.resume()  # "stopped on an error; only stop is possible" (or idle already)
+    wait_until(lambda: controller.snapshot().state is ControllerState.IDLE, 10.0)
+    with pytest.raises(InvalidState, match="nothing to resume"):
+        controller.resume()
+    time.sleep(0.5)
+    assert sim.position[0] <= 1.5 + 1e-6 and sim.position[1] == 0.0, sim.position
+    assert controller.log.of(AlarmEvent) == []
+
+
+def test_resume_is_refused_while_the_stop_after_an_error_runs(make_sim, make_controller) -> None:
+    # The failed line waits behind a full planner, so the error comes at full speed and the
+    # hold decelerates for most of a second (Hold:1): resume must be refused with a plain
+    # message meanwhile; stop is accepted and the machine ends idle without an alarm.
+    sim = make_sim(time_factor=1.0)
+    controller = make_controller(sim)
+    fast = [f"G1X{2 * i}F1000" for i in range(1, 21)]
+    controller.run_program([*fast, "G99", "G1X0"], label="fast then error")
+    finished = controller.wait_for_program(5.0)
+    assert finished is not None and finished.outcome is Outcome.ERROR
+    with pytest.raises(StoppedOnError, match="the program stopped on an error; only stop is possible"):
+        controller.resume()
+    assert controller.snapshot().state is ControllerState.HOLDING
+    controller.stop()  # already stopping: accepted, nothing more to do
+    assert wait_until_idle(controller, 10.0)
+    assert sim.position[0] < 40.0
+    assert controller.log.of(AlarmEvent) == []
+
+
+def wait_until_idle(controller, timeout: float) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if controller.snapshot().state is ControllerState.IDLE:
+            return True
+        time.sleep(0.01)
+    return False
 
 
 def test_progress_carries_source_lines_and_trace_entries(make_sim, make_controller) -> None:
@@ -161,7 +217,38 @@ def test_every_run_first_restores_the_modes_the_limit_proof_assumes(make_sim, ma
     assert sim.position[:2] == (10.0, 0.0)
 
 
-def test_a_run_from_outside_the_allowed_box_is_refused_before_any_byte(make_sim, make_controller, wait_until) -> None:
+def test_a_program_runs_only_from_the_point_it_was_checked_from(make_sim, make_controller, wait_until) -> None:
+    # D1: every program is proven from the workpiece zero; G91 moves depend on the start. From
+    # Y=5 this G91 program would end at Y=45 instead of the Y=40 that was checked.
+    sim = make_sim(time_factor=20.0)
+    controller = make_controller(sim)
+    controller.jog_step(0.0, 5.0, 300.0)
+    wait_until(lambda: controller.snapshot().state is ControllerState.IDLE
+               and (controller.snapshot().work or (0, 0))[1] > 4.9, 10.0)
+    received = sim.stats.lines_received
+    relative = ["G91", "G1Y40F300", "G90"]
+    with pytest.raises(NotAtProgramStart) as refused:
+        controller.run_program(relative)
+    assert str(refused.value) == ("the program was checked from the workpiece zero; the machine is "
+                                  "at X0.000 Y5.000: go to zero first")
+    assert refused.value.kind == "not_at_start"
+    time.sleep(0.1)
+    assert sim.stats.lines_received == received, "nothing was sent"
+    # A program proven from this very point may run from it...
+    controller.run_program(["G91", "G1Y1F300", "G90"], start=(0.0, 5.0))
+    assert controller.wait_for_program(10.0).outcome is Outcome.COMPLETED
+    # ...and after going to zero the original one runs as checked.
+    wait_until(lambda: controller.snapshot().state is ControllerState.IDLE, 5.0)
+    controller.go_to_zero(300.0)
+    assert controller.wait_for_program(10.0).outcome is Outcome.COMPLETED
+    wait_until(lambda: controller.snapshot().state is ControllerState.IDLE, 5.0)
+    controller.run_program(relative)
+    assert controller.wait_for_program(20.0).outcome is Outcome.COMPLETED
+    wait_until(lambda: controller.snapshot().state is ControllerState.IDLE, 5.0)
+    assert sim.position[:2] == (0.0, 40.0)
+
+
+def test_go_to_zero_only_from_inside_the_allowed_box(make_sim, make_controller, wait_until) -> None:
     from opencpm.motion.geometry import Box
 
     sim = make_sim(time_factor=20.0)
@@ -172,6 +259,32 @@ def test_a_run_from_outside_the_allowed_box_is_refused_before_any_byte(make_sim,
     controller.set_allowed_box(Box(x_min=-5.0, x_max=5.0, y_min=-5.0, y_max=5.0))
     received = sim.stats.lines_received
     with pytest.raises(PositionUntrusted, match="outside the allowed region"):
+        controller.go_to_zero(300.0)
+    with pytest.raises(NotAtProgramStart):
         controller.run_program(["G1X0Y0F300"])
     time.sleep(0.1)
     assert sim.stats.lines_received == received
+    # Jogging back toward the box is allowed; from inside it, going to zero is.
+    controller.jog_step(-2.0, 0.0, 300.0)
+    wait_until(lambda: controller.snapshot().state is ControllerState.IDLE
+               and (controller.snapshot().work or (9, 9))[0] < 4.1, 10.0)
+    controller.go_to_zero(5000.0)
+    assert controller.wait_for_program(10.0).outcome is Outcome.COMPLETED
+    assert sim.position[:2] == (0.0, 0.0)
+
+
+def test_every_run_starts_at_100_percent_feed_override(make_sim, make_controller, wait_until) -> None:
+    # D7: GRBL keeps a feed override across runs; a second run must not inherit 200 %.
+    sim = make_sim(time_factor=5.0)
+    controller = make_controller(sim)
+    controller.run_program(["G1Y10F200", "G1Y0"], label="run 1")
+    controller.feed_override(200)
+    wait_until(lambda: sim.call(lambda g: g.planner.feed_override) == 200, 5.0)
+    assert controller.wait_for_program(20.0).outcome is Outcome.COMPLETED
+    assert sim.call(lambda g: g.planner.feed_override) == 200  # GRBL keeps it...
+    wait_until(lambda: controller.snapshot().state is ControllerState.IDLE, 5.0)
+    controller.run_program(["G1Y10F200", "G1Y0"], label="run 2")
+    wait_until(lambda: sim.call(lambda g: g.planner.feed_override) == 100, 1.0)  # ...a run resets it
+    wait_until(lambda: (controller.snapshot().overrides or (0,))[0] == 100, 5.0)
+    controller.stop()
+    assert controller.wait_for_program(10.0).outcome is Outcome.STOPPED

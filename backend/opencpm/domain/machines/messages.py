@@ -7,10 +7,17 @@ Client -> server (JSON objects; an optional `id` is echoed in the answer):
     {"type": "heartbeat"}               the controller, every 250 ms (lease: 750 ms)
     {"type": "jog_step", "dx": 5, "dy": 0, "feed": 300}        mm, mm/min (capped, clamped)
     {"type": "jog_start", "dx": 1, "dy": 0, "feed": 300}       direction; hold-to-run
+    {"type": "jog_continue"}            while the jog button is held, every 250 ms
     {"type": "jog_release"}
     {"type": "hold", "reason": "patient discomfort"} ; {"type": "resume"}
     {"type": "stop"} ; {"type": "emergency_stop"}
     {"type": "go_to_zero", "feed": 300}  ; {"type": "feed_override", "percent": 80}  (10-200)
+
+Hold-to-run jogs. A `jog_start` lives only while `jog_continue` keeps arriving: without one
+for 0.5 s the server cancels the jog as if released (0x85 after the in-flight line's `ok`), so
+a lost `jog_release` never leaves the machine jogging. Heartbeats keep the control lease, not
+the jog. `jog_continue` gets no reply while the jog is alive (hot path, like `heartbeat`), and
+an `error` (`invalid_state`) once it was released or has expired: stop sending then.
 
 Server -> client: `snapshot` on join (the full state, replayed), then every machine event
 (`status` with `position` mm and `angles` deg at the polling rate, `state_changed`, `progress`,
@@ -69,6 +76,10 @@ class JogStart(_Message):
     feed: Feed
 
 
+class JogContinue(_Message):
+    type: Literal["jog_continue"]
+
+
 class JogRelease(_Message):
     type: Literal["jog_release"]
 
@@ -101,13 +112,13 @@ class FeedOverride(_Message):
 
 
 ClientMessage = Annotated[
-    TakeControl | ReleaseControl | Heartbeat | JogStep | JogStart | JogRelease | Hold | Resume
+    TakeControl | ReleaseControl | Heartbeat | JogStep | JogStart | JogContinue | JogRelease | Hold | Resume
     | Stop | EmergencyStop | GoToZero | FeedOverride,
     Field(discriminator="type"),
 ]
 client_message: TypeAdapter[ClientMessage] = TypeAdapter(ClientMessage)
 
 MESSAGE_TYPES = (
-    "take_control", "release_control", "heartbeat", "jog_step", "jog_start", "jog_release",
+    "take_control", "release_control", "heartbeat", "jog_step", "jog_start", "jog_continue", "jog_release",
     "hold", "resume", "stop", "emergency_stop", "go_to_zero", "feed_override",
 )
