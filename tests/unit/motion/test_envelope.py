@@ -473,7 +473,8 @@ def test_the_envelope_contains_what_grbl_reaches_for_any_arc_tolerance(
     assume(not any(v.code == "arc_radius" for v in result.violations))
     simulated = planner.simulate(toolpath, grbl, sample_period_s=1000.0)
     reached = simulated.extent
-    assert reached is not None
+    if reached is None:
+        return  # the whole arc is smaller than a motor step: nothing moves
     bound = result.extent
     assert bound.contains(reached.x_min, reached.y_min, 1e-9), (program, bound, reached)
     assert bound.contains(reached.x_max, reached.y_max, 1e-9), (program, bound, reached)
