@@ -14,7 +14,13 @@ bar runs on stderr; and prints the wall time from the first byte to the machine 
 motion done, lines acknowledged, errors and alarm. `--json` prints one JSON object instead:
 `wall_s`, `lines_sent`, `lines_ok`, `lines_acked`, `lines_total`, `outcome`, `errors` (list of
 `{"line", "code", "message"}`), `alarm` (null or `{"code", "message"}`), `final_position`
-(`{"x", "y"}` in mm, work coordinates), and `violations` when the program was refused.
+(`{"x", "y"}` in mm, work coordinates), and `violations` when the program was refused (plus
+`error` = `{"kind", "message"}` when the controller refused it, e.g. `not_at_start`).
+
+A program is proven from the workpiece zero, so it is streamed only when the machine is there
+(within half a motor step): from anywhere else the run is refused before a byte is sent
+("the program was checked from the workpiece zero; the machine is at X.. Y..: go to zero
+first"), exit 1.
 
 Exit codes: 0 completed, 1 refused or failed (violations, error, alarm, mismatch), 2 unusable
 input (missing file), 3 cannot connect. Ctrl-C during a run stops the machine cleanly (hold,
@@ -198,14 +204,19 @@ def _run_program(args: argparse.Namespace) -> int:
                              EXIT_FAILED)
             controller.acknowledge_settings()
 
-        # 3. Stream.
+        # 3. Stream: only from the workpiece zero, where the program was proven from (a G91
+        # move or an I/J arc started anywhere else would go where nobody checked).
         try:
             controller.run_program(toolpath.lines, toolpath.line_numbers, label=path.name,
-                                   send_and_wait=args.send_and_wait)
+                                   send_and_wait=args.send_and_wait, start=(0.0, 0.0))
         except DeviceError as error:
             base["outcome"] = "refused"
+            base["error"] = {"kind": error.kind, "message": str(error)}
             base["violations"] = [{"line": 0, "message": str(error), "code": error.kind}]
-            return _emit(args, base, [f"refused: {error}"], EXIT_FAILED)
+            snap = controller.snapshot()
+            if snap.work is not None:
+                base["final_position"] = {"x": round(snap.work[0], 3), "y": round(snap.work[1], 3)}
+            return _emit(args, base, [f"refused: {error}", "nothing was sent"], EXIT_FAILED)
         deadline = None if args.timeout is None else time.monotonic() + args.timeout
         finished = None
         try:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 OPENCPM = [sys.executable, "-m", "opencpm.cli"]
@@ -118,3 +119,34 @@ def test_opencpm_simulate_serves_a_link_an_external_sender_can_use(tmp_path: Pat
         out, err = server.communicate(timeout=10)
     assert server.returncode == 0, err
     assert not os.path.lexists(link), "the link is removed on exit"
+
+
+def test_a_program_is_refused_when_the_machine_is_not_at_the_zero(make_sim, make_controller, tmp_path: Path) -> None:
+    # D1 (the audit's repro): the machine stands at Y=140; a G91 program proven from the zero
+    # (Y 0 -> 40) would end at Y=180, past the 148.9 mm cap and the 150 mm travel.
+    from opencpm.device.events import ControllerState
+
+    sim = make_sim(time_factor=50.0)
+    controller = make_controller(sim)
+    controller.run_program(["G1Y140F1000"], label="park at Y140")
+    assert controller.wait_for_program(20.0).outcome.value == "completed"
+    deadline = time.monotonic() + 5.0
+    while controller.snapshot().state is not ControllerState.IDLE:
+        assert time.monotonic() < deadline
+        time.sleep(0.02)
+    controller.close()
+    program = tmp_path / "rel.nc"
+    program.write_text("G91\nG1 Y40 F300\nG90\n")
+    received = sim.stats.lines_received
+    done = run_cli("program", "run", str(program), "--port", sim.port, "--json")
+    assert done.returncode == 1, done.stdout + done.stderr
+    result = json.loads(done.stdout)
+    assert result["outcome"] == "refused"
+    assert result["error"] == {"kind": "not_at_start", "message": (
+        "the program was checked from the workpiece zero; the machine is at X0.000 Y140.000: "
+        "go to zero first")}
+    assert result["violations"][0]["code"] == "not_at_start"
+    # Only the connect handshake ($I, $$) reached GRBL: not a byte of the program.
+    assert sim.stats.lines_received - received == 2, "nothing of the program was sent"
+    assert sim.position[1] == 140.0
+    assert "Traceback" not in done.stderr

@@ -235,3 +235,68 @@ def test_link_lost_while_the_board_keeps_moving_is_stopped_on_reconnect(make_sim
     assert snap.state is ControllerState.ALARM  # reset in motion: ALARM:3
     assert not snap.position_trusted and snap.last_program.outcome is Outcome.DISCONNECTED
     assert sim.position[0] < 60.0
+
+
+def test_hold_goes_out_while_the_controller_is_flagged_not_answering(make_sim, make_controller, wait_until) -> None:
+    # D4: the wire from the board goes quiet (a 9 s output delay) while GRBL still hears us
+    # and keeps running: the controller says `error` ("not answering"); a hold must still
+    # reach GRBL, and the snapshot says the machine may be moving.
+    sim = make_sim(time_factor=1.0)
+    controller = make_controller(sim, silence_timeout_s=0.4)
+    controller.run_program(["G1X60F600", "G1X0"], label="long stroke")
+    wait_until(lambda: sim.position[0] > 0.5, 5.0)
+    sim.link_latency_s = 9.0
+    wait_until(lambda: controller.snapshot().state is ControllerState.ERROR, 3.0)
+    snap = controller.snapshot()
+    assert snap.moving and snap.program is not None
+    assert sim.state == "Run"
+    controller.hold("control lease lapsed")  # refused before the fix ("nothing to hold")
+    wait_until(lambda: sim.state.startswith("Hold"), 1.0)
+    wait_until(lambda: sim.state == "Hold:0", 2.0)
+    assert still(sim, 0.6), "GRBL holds"
+    sim.link_latency_s = 0.0
+
+
+def test_manager_watchdog_holds_a_machine_flagged_not_answering(make_sim) -> None:
+    # D4 for the lease: a lapsed lease in state `error` with a run under way holds the machine.
+    from opencpm.device.lease import ClientIdentity
+    from opencpm.device.manager import MachineConfig, MachineManager
+    from opencpm.motion.geometry import published_ankle_profile
+
+    sim = make_sim(time_factor=1.0)
+    manager = MachineManager(lease_timeout_s=0.3, controller_options={"silence_timeout_s": 0.3})
+    manager.start()
+    try:
+        manager.load([MachineConfig(1, "ankle", sim.port, published_ankle_profile())])
+        assert manager.wait_connected(1, 10.0)
+        client = ClientIdentity(key="k", owner="o", user_id=1, username="alice")
+        manager.take_control(1, client)
+        manager.run_program(1, ["G1X60F600", "G1X0"], owner="o")
+        deadline = time.monotonic() + 5.0
+        while sim.position[0] < 0.5:
+            manager.heartbeat(1, "k")
+            assert time.monotonic() < deadline
+            time.sleep(0.05)
+        sim.link_latency_s = 9.0  # the controller stops hearing GRBL...
+        while manager.view(1)["state"] != "error":
+            manager.heartbeat(1, "k")
+            assert time.monotonic() < deadline + 3.0
+            time.sleep(0.05)
+        # ...and the controlling client goes silent too: the watchdog must hold anyway.
+        deadline = time.monotonic() + 1.5
+        while not sim.state.startswith("Hold"):
+            assert time.monotonic() < deadline, "the lapsed lease held nothing"
+            time.sleep(0.01)
+        assert manager.view(1)["last_lapse"]["held"] is True
+        sim.link_latency_s = 0.0
+    finally:
+        manager.close()
+
+
+def test_a_lease_timeout_above_0_9_s_is_refused() -> None:
+    # D11: "held within one second" must hold whatever the configuration says.
+    from opencpm.device.manager import MachineManager
+
+    with pytest.raises(ValueError, match="at most 0.9 s"):
+        MachineManager(lease_timeout_s=1.0)
+    MachineManager(lease_timeout_s=0.9).close()

@@ -43,6 +43,8 @@ class Socket:
         self._ids = count(1)
         self._heartbeat: threading.Thread | None = None
         self._beating = threading.Event()
+        self._jog_keepalive: threading.Thread | None = None
+        self._holding_jog = threading.Event()
         self._send_lock = threading.Lock()
 
     def send(self, message: dict[str, Any]) -> None:
@@ -103,6 +105,28 @@ class Socket:
         if self._heartbeat is not None:
             self._heartbeat.join(timeout=2)
             self._heartbeat = None
+        self.stop_jog_keepalive()
+
+    def start_jog_keepalive(self, interval: float = 0.25) -> None:
+        """Send `jog_continue` every 250 ms, as the browser does while a jog button is held."""
+        self._holding_jog.set()
+
+        def keep() -> None:
+            while self._holding_jog.is_set():
+                try:
+                    self.send({"type": "jog_continue"})
+                except ConnectionClosed:
+                    return
+                time.sleep(interval)
+
+        self._jog_keepalive = threading.Thread(target=keep, daemon=True)
+        self._jog_keepalive.start()
+
+    def stop_jog_keepalive(self) -> None:
+        self._holding_jog.clear()
+        if self._jog_keepalive is not None:
+            self._jog_keepalive.join(timeout=2)
+            self._jog_keepalive = None
 
     def close(self) -> None:
         self.stop_heartbeats()

@@ -258,6 +258,7 @@ def test_closing_the_controlling_tab_mid_jog_holds_within_a_second(
     _take_control(controller)
     controller.start_heartbeats()
     assert controller.command({"type": "jog_start", "dx": 1, "dy": 0, "feed": 300})["type"] == "ack"
+    controller.start_jog_keepalive()  # the button is held
     watcher.wait_for("status", lambda m: m["state"] == "jogging" and m["position"]["x"] > 0.2)
     controller.close()  # tab closed: no release, no heartbeat, socket gone
     closed_at = time.monotonic()
@@ -269,6 +270,33 @@ def test_closing_the_controlling_tab_mid_jog_holds_within_a_second(
     time.sleep(0.5)
     assert server.manager.view(machine_id)["position"]["x"] == pytest.approx(
         stopped["position"]["x"], abs=0.05)
+
+
+def test_a_hold_to_run_jog_needs_its_keep_alive(
+    staff: Callable[..., Staff], sim_machine: Callable[..., int], server: LiveServer
+) -> None:
+    # D6: heartbeats keep the lease, not the jog. A lost `jog_release` must not leave the
+    # machine jogging: without `jog_continue` for 0.5 s the server cancels the jog.
+    machine_id = sim_machine(time_factor=1.0)
+    alice = staff(Role.THERAPIST)
+    sock = alice.socket(machine_id, client="a")
+    sock.recv()
+    _take_control(sock)
+    sock.start_heartbeats()
+    assert sock.command({"type": "jog_start", "dx": 0, "dy": 1, "feed": 300})["type"] == "ack"
+    sock.start_jog_keepalive()
+    time.sleep(1.0)  # held with keep-alives: still jogging after twice the expiry time
+    assert server.manager.view(machine_id)["state"] == "jogging"
+    sock.stop_jog_keepalive()  # the release message is "lost": heartbeats go on
+    stopped_at = time.monotonic()
+    idle = sock.wait_for("status", lambda m: m["state"] == "idle", timeout=2.0)
+    assert time.monotonic() - stopped_at < 0.5 + 0.5
+    assert any(m["type"] == "message" and "keep-alive" in m["text"] for m in sock.received)
+    time.sleep(0.4)
+    assert server.manager.view(machine_id)["position"] == idle["position"]
+    reply = sock.command({"type": "jog_continue"})
+    assert reply["type"] == "error" and reply["error"] == "invalid_state"
+    assert server.manager.holder(machine_id)["username"] == alice.username  # lease kept
 
 
 GARBAGE: list[tuple[str | bytes, str]] = [
