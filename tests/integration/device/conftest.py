@@ -6,6 +6,8 @@
   published ankle profile (closed at teardown), with an `EventLog` attached as `.log`.
 - `EventLog`: every event the controller emitted, with `wait_for(predicate, timeout)`.
 - `wait_until(predicate, timeout)` (a fixture): poll a condition in the test thread.
+- `make_tap(sim)` -> `LineTap`: a real pty between controller and simulator that records
+  every byte sent and every line answered, in order (`tap.port` is what the controller opens).
 
 Time factors keep the tests fast; the jog-stop test runs at time factor 1 on purpose.
 """
@@ -121,3 +123,83 @@ def make_controller(profile: DeviceProfile) -> Iterator[Callable[..., Controller
     yield make
     for controller in controllers:
         controller.close()
+
+
+class LineTap:
+    """A real pseudo-terminal between the controller and the simulator that records every
+    byte the controller sends and every line GRBL answers, in order (a logic analyser on the
+    serial line, not a mock: the bytes pass through unchanged). `port` is what the
+    controller opens; `timeline` is a list of ("tx", bytes) / ("rx", line) entries."""
+
+    def __init__(self, sim_port: str) -> None:
+        import os
+        import tty
+
+        import serial
+
+        self._os = os
+        self._master, slave = os.openpty()
+        tty.setraw(slave)
+        self.port = os.ttyname(slave)
+        self._slave = slave
+        self._upstream = serial.serial_for_url(sim_port, 115200, timeout=0)
+        self.timeline: list[tuple[str, bytes]] = []
+        self._lock = threading.Lock()
+        self._rx_partial = b""
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        import select
+
+        while not self._stop.is_set():
+            ready, _, _ = select.select([self._master, self._upstream.fileno()], [], [], 0.01)
+            if self._master in ready:
+                try:
+                    data = self._os.read(self._master, 4096)
+                except OSError:
+                    data = b""
+                if data:
+                    with self._lock:
+                        self.timeline.extend(("tx", bytes([b])) for b in data)
+                    self._upstream.write(data)
+            if self._upstream.fileno() in ready:
+                data = self._upstream.read(4096)
+                if data:
+                    with self._lock:
+                        self._rx_partial += data
+                        *lines, self._rx_partial = self._rx_partial.split(b"\n")
+                        self.timeline.extend(("rx", line.strip()) for line in lines)
+                    try:
+                        self._os.write(self._master, data)
+                    except OSError:
+                        pass
+
+    def events(self) -> list[tuple[str, bytes]]:
+        with self._lock:
+            return list(self.timeline)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2)
+        self._upstream.close()
+        for fd in (self._master, self._slave):
+            try:
+                self._os.close(fd)
+            except OSError:
+                pass
+
+
+@pytest.fixture
+def make_tap() -> Iterator[Callable[[Any], LineTap]]:
+    taps: list[LineTap] = []
+
+    def make(sim: Any) -> LineTap:
+        tap = LineTap(sim.port)
+        taps.append(tap)
+        return tap
+
+    yield make
+    for tap in taps:
+        tap.close()

@@ -300,3 +300,63 @@ def test_a_lease_timeout_above_0_9_s_is_refused() -> None:
     with pytest.raises(ValueError, match="at most 0.9 s"):
         MachineManager(lease_timeout_s=1.0)
     MachineManager(lease_timeout_s=0.9).close()
+
+
+def _max_status_requests_outstanding(events: list[tuple[str, bytes]]) -> int:
+    outstanding = worst = 0
+    for kind, data in events:
+        if kind == "tx" and data == b"?":
+            outstanding += 1
+            worst = max(worst, outstanding)
+        elif kind == "rx" and data.startswith(b"<"):
+            outstanding = max(outstanding - 1, 0)
+    return worst
+
+
+def test_one_status_request_outstanding_even_when_a_poll_is_forced(make_sim, make_tap, make_controller,
+                                                                   wait_until) -> None:
+    # D10: commands that need a fresh report (jog cancel, stop, zero) used to send a second
+    # `?` while one was still unanswered; real GRBL may merge them into one report, and a report
+    # to a `?` sent before a hold must not be taken as showing the hold. With a slow link (50 ms
+    # each way) a forced request often meets an outstanding one: it must wait for its report.
+    sim = make_sim(time_factor=1.0)
+    sim.link_latency_s = 0.05
+    tap = make_tap(sim)
+    controller = make_controller(tap.port)
+    for _ in range(6):
+        controller.set_work_zero()  # each one forces a report requested after it
+        controller.jog_step(0.2, 0.0, 300.0)
+        controller.jog_release()  # 0x85 and a forced report
+        wait_until(lambda: controller.snapshot().state is ControllerState.IDLE, 3.0)
+        time.sleep(0.03)
+    controller.set_work_zero()
+    controller.run_program(["G1X5F300", "G1X0"])
+    time.sleep(0.2)
+    controller.stop()  # hold and a forced report
+    assert controller.wait_for_program(5.0) is not None
+    time.sleep(0.3)
+    events = tap.events()
+    assert sum(1 for kind, data in events if kind == "tx" and data == b"?") > 20
+    assert _max_status_requests_outstanding(events) == 1
+
+
+def test_close_sends_the_jog_cancel_only_after_the_last_jog_lines_ok(make_sim, make_tap, make_controller) -> None:
+    # D9: 0x85 does not flush GRBL's RX buffer; sent while a jog line is unanswered, that
+    # line would run after the cancel (the ghost jog). close() must wait for the `ok` first.
+    sim = make_sim(time_factor=1.0)
+    sim.link_latency_s = 0.03  # every `ok` takes 30 ms: close() always meets a line in flight
+    tap = make_tap(sim)
+    controller = make_controller(tap.port)
+    controller.jog_start(1.0, 0.0, 300.0)
+    time.sleep(0.4)  # within the keep-alive period
+    controller.close()
+    time.sleep(0.3)
+    events = tap.events()
+    cancel = next(i for i, (kind, data) in enumerate(events) if kind == "tx" and data == b"\x85")
+    sent_before = b"".join(data for kind, data in events[:cancel] if kind == "tx")
+    jog_lines = sent_before.count(b"$J=")
+    answers = [data for kind, data in events[:cancel] if kind == "rx" and (data == b"ok" or data.startswith(b"error"))]
+    handshake = 2  # $I and $$
+    assert jog_lines > 5
+    assert len(answers) - handshake == jog_lines, "every jog line was answered before the cancel"
+    assert still(sim, 0.5)
