@@ -120,7 +120,8 @@ def test_after_an_error_mid_stream_no_buffered_line_ever_runs(make_sim, make_con
     finished = controller.wait_for_program(10.0)
     assert finished is not None and finished.outcome is Outcome.ERROR
     assert finished.errors[0].line == 3
-    wait_until(lambda: controller.snapshot().state in (ControllerState.HOLDING, ControllerState.IDLE), 5.0)
+    wait_until(lambda: controller.snapshot().state is ControllerState.HOLDING
+               or (controller.snapshot().state is ControllerState.IDLE and sim.state == "Idle"), 5.0)
     with pytest.raises(InvalidState):
         controller.resume()  # "stopped on an error; only stop is possible" (or idle already)
     wait_until(lambda: controller.snapshot().state is ControllerState.IDLE, 10.0)
@@ -288,3 +289,16 @@ def test_every_run_starts_at_100_percent_feed_override(make_sim, make_controller
     wait_until(lambda: (controller.snapshot().overrides or (0,))[0] == 100, 5.0)
     controller.stop()
     assert controller.wait_for_program(10.0).outcome is Outcome.STOPPED
+
+
+def test_an_error_after_a_stale_idle_report_still_stops_the_planned_move(make_sim, make_controller, wait_until) -> None:
+    # D8: one line at a time, the error comes back within milliseconds of the start, when the
+    # last report still says Idle and no line is in flight; the planner is moving to X10.
+    sim = make_sim(time_factor=2.0)
+    controller = make_controller(sim)
+    controller.run_program(["G1X10F300", "G99", "G1X0"], send_and_wait=True, label="stale idle")
+    finished = controller.wait_for_program(5.0)
+    assert finished is not None and finished.outcome is Outcome.ERROR
+    wait_until(lambda: controller.snapshot().state is ControllerState.IDLE and sim.state == "Idle", 10.0)
+    assert sim.position[0] < 5.0, "the move planned before the error was stopped"
+    assert controller.log.of(AlarmEvent) == []
