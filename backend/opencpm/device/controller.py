@@ -40,17 +40,29 @@ Safety rules this module owns (see ../shared/GRBL.md for the sender bugs they pr
   and going to zero are refused until the operator unlocks and re-zeroes (`set_work_zero`) or
   confirms the position (`confirm_position`).
 - A settings mismatch between `$$` and the profile blocks runs and jogs until acknowledged.
+- A program runs only from the point its limit proof started from (`start`, the workpiece
+  zero), within half a motor step: G91 moves and I/J arcs depend on the start. Go to zero is a
+  straight G1, allowed only from inside the allowed box (convex, holds the zero) and capped to
+  the jog feed. Every run first resets the feed override to 100 % (0x90).
+- After `error:N` mid-stream the clean stop runs by itself, whatever the last report said:
+  `!`, Hold:0, 0x18 — nothing GRBL buffered behind the failed line ever runs, and `resume`
+  is refused meanwhile ("only stop is possible").
 - `!` is sent only while GRBL is in Run/Jog; a clean stop is `!` -> wait for Hold:0 (from a
   report requested after the hold) -> 0x18, so the position is kept and no alarm is raised.
-- Jogs: every target is clamped to the allowed box (work coordinates) before it is sent; feed
-  capped; at most one unacknowledged jog line (step jogs queue behind it); 0x85 only after
-  that line's `ok` (no ghost jog). `hold()` during a jog is that same cancel. Jogs stay allowed
+- Jogs: every target is clamped to the allowed box (work coordinates) before it is sent, along
+  the requested vector (never axis by axis: no move on an axis nobody asked for); from outside
+  the box an axis may only approach it; feed capped; at most one unacknowledged jog line (step
+  jogs queue behind it); 0x85 only after that line's `ok` (no ghost jog), also on `close()`.
+  A hold-to-run jog needs `jog_continue()` every < `jog_keepalive_s` (0.5 s) or it is
+  cancelled. `hold()` during a jog is that same cancel. Jogs stay allowed
   while the position is untrusted (the operator jogs to neutral, then re-zeroes) but not while
   a settings mismatch is unacknowledged (steps/mm wrong = every clamp wrong).
 - A hold during a run also goes out when the last report still said Idle but lines are in
   GRBL's buffer: they would start moving otherwise (GRBL then suspends them in Hold:0).
 - No byte from GRBL for `silence_timeout_s` -> state `error` ("not answering") until it
-  answers again. Answers garbled on the wire are detected (GRBL idle, RX and planner empty,
+  answers again. `hold()` still works then while a run or jog is under way (`!`, and 0x85 for
+  a jog, sent without waiting for any answer); `snapshot().moving` tells the watchdog.
+- One status request outstanding, always: a forced one waits for the outstanding report. Answers garbled on the wire are detected (GRBL idle, RX and planner empty,
   lines still waiting) so a run never hangs: it ends as `error`, "cannot be verified".
 - `close()` holds a machine that is still running or jogging before letting go of the port.
 """
