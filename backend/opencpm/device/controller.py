@@ -1339,7 +1339,15 @@ class Controller:
             self._unresponsive = silent
             if silent:
                 self._emit_locked(MessageEvent(text="the controller is not answering", level="warning"))
-                self._drop_jog_locked()
+                if self._jog_active_locked():
+                    # A jog nobody can watch is cancelled at once (no answer to wait for); a
+                    # jog line still unanswered gets another 0x85 after its `ok`, if it comes.
+                    self._jog = None
+                    self._jog_pending.clear()
+                    self._jog_cancel_pending = self._jog_in_flight is not None
+                    self._write_locked(p.Realtime.JOG_CANCEL)
+                else:
+                    self._drop_jog_locked()
             self._update_state_locked("controller not answering" if silent else "controller answering again")
         jog = self._jog
         if jog is not None and not jog.released and now > jog.deadline:

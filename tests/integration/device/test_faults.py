@@ -360,3 +360,18 @@ def test_close_sends_the_jog_cancel_only_after_the_last_jog_lines_ok(make_sim, m
     assert jog_lines > 5
     assert len(answers) - handshake == jog_lines, "every jog line was answered before the cancel"
     assert still(sim, 0.5)
+
+
+def test_a_jog_is_cancelled_when_the_controller_stops_answering(make_sim, make_controller, wait_until) -> None:
+    # Nobody can watch a jog once GRBL's answers stop arriving: it is cancelled at once
+    # rather than left to drain the planner (or to run a long step jog to its end).
+    sim = make_sim(time_factor=1.0)
+    controller = make_controller(sim, silence_timeout_s=0.3)
+    controller.jog_step(30.0, 0.0, 300.0)  # 6 s of motion
+    wait_until(lambda: sim.position[0] > 0.5, 3.0)
+    sim.link_latency_s = 9.0
+    wait_until(lambda: controller.snapshot().state is ControllerState.ERROR, 3.0)
+    wait_until(lambda: sim.state == "Idle", 1.0)
+    assert sim.position[0] < 5.0
+    assert still(sim, 0.3)
+    sim.link_latency_s = 0.0
