@@ -17,9 +17,10 @@ help:
 	@echo "make test   run the whole test suite"
 
 # Reinstall only when the pinned dependencies or the package metadata change.
-$(STAMP): backend/pyproject.toml backend/requirements.lock
+$(STAMP): backend/pyproject.toml backend/requirements.lock backend/requirements-test.lock
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
-	$(BIN)/python -m pip install --quiet --disable-pip-version-check -r backend/requirements.lock
+	$(BIN)/python -m pip install --quiet --disable-pip-version-check \
+	    -r backend/requirements.lock -r backend/requirements-test.lock
 	$(BIN)/python -m pip install --quiet --disable-pip-version-check -e 'backend[test]'
 	@touch $@
 
