@@ -80,6 +80,7 @@ from concurrent.futures import TimeoutError as FutureTimeout
 from dataclasses import dataclass, field
 from typing import Any
 
+from opencpm.motion.gcode import format_number
 from opencpm.motion.geometry import Box, DeviceProfile, GrblSettings
 
 from . import protocol as p
@@ -561,7 +562,7 @@ class Controller:
             self._require_ready_to_move("go to zero")
             self._require_inside_allowed_box("go to zero")
             self._start_run_locked(
-                ProgramStream([f"G21G90G1X0Y0F{_fmt(feed)}"], label="go to zero", preamble=True)
+                ProgramStream([f"G21G90G1X0Y0F{format_number(feed)}"], label="go to zero", preamble=True)
             )
         self._dispatch_if_idle_thread()
 
@@ -1040,7 +1041,7 @@ class Controller:
         dx, dy = _trunc3(target[0] - base[0]), _trunc3(target[1] - base[1])
         if dx == 0.0 and dy == 0.0:
             return None
-        return f"$J=G21G91X{_fmt(dx)}Y{_fmt(dy)}F{_fmt(feed)}"
+        return f"$J=G21G91X{format_number(dx)}Y{format_number(dy)}F{format_number(feed)}"
 
     def _pump_jog_locked(self) -> None:
         """Send the next jog line if none is unacknowledged (jogging.md's rule)."""
@@ -1683,11 +1684,6 @@ def _trunc3(value: float) -> float:
 def _rounded_target(base: tuple[float, float], target: tuple[float, float]) -> tuple[float, float]:
     """The point a jog line really reaches: its offsets are written truncated to 3 decimals."""
     return (base[0] + _trunc3(target[0] - base[0]), base[1] + _trunc3(target[1] - base[1]))
-
-
-def _fmt(value: float) -> str:
-    text = f"{value:.3f}".rstrip("0").rstrip(".")
-    return "0" if text in ("-0", "") else text
 
 
 def _clamp_jog(box: Box, base: tuple[float, float], wanted: tuple[float, float]) -> tuple[float, float]:

@@ -20,6 +20,11 @@ reported positions by the caller.
 
 Feed hold decelerates at the current block's acceleration across block boundaries and keeps
 the unexecuted remainder, so `~` resumes from rest on the same path.
+
+Why not reuse `opencpm.motion.planner`: that one predicts a whole program assuming the sender
+keeps the queue full; this one only knows the blocks that have arrived over the wire, as the
+firmware does, so slow streaming really runs slower here. Written separately, the two also
+check each other: the streaming benchmark and tests compare a real run with the prediction.
 """
 
 from __future__ import annotations
