@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
+from concurrent.futures import ThreadPoolExecutor
 from collections.abc import AsyncIterator, Callable, Iterator
 from contextlib import asynccontextmanager, contextmanager
 from typing import Annotated, Any
@@ -30,12 +31,8 @@ from opencpm.core.db import Database
 from opencpm.core.errors import AppError, Conflict, NotFound, ServiceUnavailable, ValidationFailed
 from opencpm.core.validation import MAX_DB_INT
 from opencpm.device.errors import DeviceError, NotConnected, ProgramRejected, TransportError
-from opencpm.device.manager import (
-    ControlLapsed,
-    MachineManager,
-    MachineUpdate,
-    UnknownMachine,
-)
+from opencpm.device.manager import ControlLapsed, MachineManager, UnknownMachine
+from opencpm.device.manager import MachineUpdate as ManagerUpdate
 from opencpm.device.transport import list_ports
 from opencpm.domain.audit.service import Actor
 from opencpm.domain.machines import service
@@ -79,23 +76,48 @@ def build_manager(settings: Settings) -> MachineManager:
     )
 
 
-def record_in_background(
-    database: Database, machine_id: int, action: str, actor: Actor, detail: dict[str, Any]
-) -> None:
-    """Append an audit record from outside a request (WebSocket commands, the watchdog), off
-    the event loop. A failure is logged, never raised into the caller."""
+class BackgroundAudit:
+    """Appends audit records from outside a request (WebSocket commands, the watchdog), off the
+    event loop, on one worker thread: records land in the order they happened (a take-over
+    before the release that follows it), and `close()` waits for the last one at shutdown.
+    A failed write is logged, never raised into the caller."""
 
-    def write() -> None:
+    def __init__(self, database: Database) -> None:
+        self._database = database
+        self._writer = ThreadPoolExecutor(max_workers=1, thread_name_prefix="opencpm-audit")
+
+    def record(self, machine_id: int, action: str, actor: Actor, detail: dict[str, Any]) -> None:
+        def write() -> None:
+            try:
+                with self._database.unit_of_work() as db:
+                    service.record_action(db, machine_id, action, actor=actor, detail=detail)
+            except Exception:
+                log.exception("could not record %s for machine %s", action, machine_id)
+
         try:
-            with database.unit_of_work() as db:
-                service.record_action(db, machine_id, action, actor=actor, detail=detail)
-        except Exception:
-            log.exception("could not record %s for machine %s", action, machine_id)
+            self._writer.submit(write)
+        except RuntimeError:  # already closed (a late event during shutdown): write here
+            write()
 
+    def close(self) -> None:
+        self._writer.shutdown(wait=True)
+
+
+def record_machine_action(
+    connection: HTTPConnection, machine_id: int, action: str, actor: Actor,
+    detail: dict[str, Any],
+) -> None:
+    """Record a command already carried out; during shutdown (no writer any more) it is written
+    here rather than dropped."""
+    audit: BackgroundAudit | None = getattr(connection.app.state, "machine_audit", None)
+    if audit is not None:
+        audit.record(machine_id, action, actor, detail)
+        return
     try:
-        asyncio.get_running_loop().run_in_executor(None, write)
-    except RuntimeError:  # no running loop (called from a thread): write here
-        write()
+        with connection.app.state.database.unit_of_work() as db:
+            service.record_action(db, machine_id, action, actor=actor, detail=detail)
+    except Exception:
+        log.exception("could not record %s for machine %s", action, machine_id)
 
 
 @asynccontextmanager
@@ -103,15 +125,16 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
     settings: Settings = app.state.settings
     database: Database = app.state.database
     manager = build_manager(settings)
+    audit = BackgroundAudit(database)
     loop = asyncio.get_running_loop()
     manager.start(loop)
 
-    def record_lapse(update: MachineUpdate) -> None:
+    def record_lapse(update: ManagerUpdate) -> None:
         # The reason a machine was held is part of the clinical record, not only a log line.
         if isinstance(update.event, ControlLapsed):
             lapse = update.event
-            record_in_background(
-                database, update.machine_id, MachineAction.CONTROL_LAPSED, Actor.SYSTEM,
+            audit.record(
+                update.machine_id, MachineAction.CONTROL_LAPSED, Actor.SYSTEM,
                 {"holder": lapse.holder, "held": lapse.held, "state": lapse.state,
                  "reason": lapse.reason, "silence_s": lapse.silence_s,
                  "program": lapse.program},
@@ -124,13 +147,18 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         manager.load(configs)
     except Exception:
         manager.close()
+        audit.close()
         raise
     app.state.machine_manager = manager
+    app.state.machine_audit = audit
     try:
         yield
     finally:
         app.state.machine_manager = None
         await loop.run_in_executor(None, manager.close)
+        # After the manager: its last events (a lapse while closing) are recorded too.
+        app.state.machine_audit = None
+        await loop.run_in_executor(None, audit.close)
 
 
 # --- device errors -> the one error shape -------------------------------------------------------

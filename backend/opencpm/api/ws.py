@@ -42,7 +42,7 @@ from opencpm.domain.machines.service import MachineAction
 from opencpm.domain.users.models import Role
 
 from .deps import Principal, principal_still_valid, websocket_auth
-from .machines import record_in_background
+from .machines import record_machine_action
 
 log = logging.getLogger(__name__)
 
@@ -226,8 +226,7 @@ class _Connection:
             detail["reason"] = message.reason
         actor = Actor(user_id=self.principal.user_id, username=self.principal.username,
                       ip_address=self.websocket.client.host if self.websocket.client else None)
-        record_in_background(self.websocket.app.state.database, self.machine_id, action, actor,
-                             detail)
+        record_machine_action(self.websocket, self.machine_id, action, actor, detail)
 
     async def revalidate(self) -> None:
         """Close the socket once its login session is gone (logout, revocation, expiry)."""

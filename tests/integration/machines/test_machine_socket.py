@@ -142,15 +142,17 @@ def test_only_the_controller_commands_and_take_over_is_explicit(
     assert b.command({"type": "release_control"})["type"] == "ack"
     assert server.manager.holder(machine_id) is None
 
-    # The audit trail has the take-overs (written off the event loop, so poll briefly).
+    # The audit trail has the take-overs and the release, in the order they happened (written
+    # off the event loop, so poll briefly).
     def actions() -> list[str]:
         with server.app.state.database.unit_of_work() as db:
             return list(db.scalars(select(AuditEvent.action).where(
                 AuditEvent.target_type == "machine",
-                AuditEvent.target_id == str(machine_id))).all())
+                AuditEvent.target_id == str(machine_id)).order_by(AuditEvent.id)).all())
 
-    wait_until(lambda: actions().count("machine.control_taken") >= 2)
-    assert "machine.control_released" in actions()
+    wait_until(lambda: "machine.control_released" in actions())
+    assert [a for a in actions() if a.startswith("machine.control_")] == [
+        "machine.control_taken", "machine.control_taken", "machine.control_released"]
 
 
 def test_reload_does_not_stop_or_restart_the_job(
