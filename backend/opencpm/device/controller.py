@@ -6,7 +6,8 @@ only this):
     Controller(port_url, profile, *, baud=115200, name="machine", poll_hz=10.0, reconnect=True,
                jog_feed_cap=300.0, silence_timeout_s=3.0, jog_keepalive_s=0.5)
     start()                    connect in the background; keeps reconnecting with back-off
-    close()                    stop the I/O thread and close the port (idempotent)
+    close()                    stop a run cleanly, stop the I/O thread, close the port
+                               (idempotent)
     subscribe(callback) -> unsubscribe()   callback(DeviceEvent), run on the controller's
                                thread: keep it quick and do not wait in it for commands
     snapshot() -> ControllerSnapshot       consistent copy of the state; `.as_dict()` JSON-able
@@ -14,6 +15,7 @@ only this):
     run_program(lines, line_numbers=None, trace=None, label="", *, send_and_wait=False,
                 start=(0.0, 0.0))
     hold(reason=None) ; resume() ; stop() ; emergency_stop()
+    wait_stopped(timeout) -> bool          until a stop under way has reset the machine
     unlock() ; set_work_zero() ; confirm_position() ; go_to_zero(feed) ; feed_override(percent)
     acknowledge_settings()
     jog_step(dx, dy, feed) -> JogRequest ; jog_start(dir_x, dir_y, feed) ; jog_continue()
@@ -64,7 +66,8 @@ Safety rules this module owns (see ../shared/GRBL.md for the sender bugs they pr
   a jog, sent without waiting for any answer); `snapshot().moving` tells the watchdog.
 - One status request outstanding, always: a forced one waits for the outstanding report. Answers garbled on the wire are detected (GRBL idle, RX and planner empty,
   lines still waiting) so a run never hangs: it ends as `error`, "cannot be verified".
-- `close()` holds a machine that is still running or jogging before letting go of the port.
+- `close()` never lets go of a moving machine: a run gets the clean stop (waited for, so the
+  planner is empty and GRBL Idle when the port closes), a jog the ghost-free cancel.
 """
 
 from __future__ import annotations
@@ -133,6 +136,7 @@ RESET_BANNER_WAIT_S = 3.0
 COMMAND_TIMEOUT_S = 3.0
 SILENCE_TIMEOUT_S = 3.0  # no byte for this long while polling: "controller not answering"
 CLOSE_JOG_WAIT_S = 0.5  # close(): how long to wait for the in-flight jog line's `ok`
+CLOSE_STOP_WAIT_S = 5.0  # close(): how long a clean stop of a run may take (decelerate + reset)
 HOLD_TIMEOUT_S = 15.0  # a clean stop that never reaches Hold:0 falls back to a reset
 BACKOFF_S = (0.2, 0.5, 1.0, 2.0, 5.0)
 # Alarms after which GRBL's position can no longer be trusted (hard limit, reset in motion,
@@ -364,11 +368,14 @@ class Controller:
         self._thread.start()
 
     def close(self) -> None:
-        """Stop the I/O thread and release the port. A machine still running or jogging is
-        held first so that nothing moves unattended; the run ends with outcome `stopped`.
-        A jog is cancelled the ghost-free way (0x85 after the in-flight jog line's `ok`,
-        waited for briefly); if that `ok` does not come, `!` and a soft reset make sure the
-        line never runs (the position is then lost, as after any reset in motion)."""
+        """Stop the I/O thread and release the port. Nothing is left to move unattended:
+        - a run is stopped cleanly (hold, Hold:0, soft reset: the planner is empty and the
+          position kept), waited for up to CLOSE_STOP_WAIT_S; if that cannot finish (no
+          answer), the machine is at least held. The run ends with outcome `stopped`;
+        - a clean stop already under way (e.g. after Ctrl-C) is waited for the same way;
+        - a jog is cancelled the ghost-free way (0x85 after the in-flight jog line's `ok`,
+          waited for briefly); if that `ok` does not come, `!` and a soft reset make sure the
+          line never runs (the position is then lost, as after any reset in motion)."""
         wait_for_jog = False
         with self._lock:
             if self._connected:
@@ -377,12 +384,14 @@ class Controller:
                         self._cancel_jog_locked()
                         wait_for_jog = self._jog_cancel_pending
                     elif self._grbl_state == "Run" or (self._run is not None and not self._run.finished):
-                        self._send_hold_locked()
+                        self._stop_run_before_close_locked()
                 except NotConnected:
                     wait_for_jog = False
                 self._halt_run_locked(Outcome.STOPPED, "the controller was closed")
         if wait_for_jog:
             self._finish_jog_cancel_before_close()
+        if self._waits_allowed():
+            self.wait_stopped(CLOSE_STOP_WAIT_S)
         self._closing.set()
         thread = self._thread
         if thread is not None and thread is not threading.current_thread():
@@ -394,6 +403,31 @@ class Controller:
                 self._connected = False
             self._set_state_locked(S.DISCONNECTED, "closed")
         self._dispatch()
+
+    def _stop_run_before_close_locked(self) -> None:
+        if self._stop_hold_seq is not None or self._expected_reset is not None:
+            return  # a stop (or a reset) is already under way: close() waits for it
+        if self._state in (S.ALARM, S.CONNECTING):
+            self._send_hold_locked()
+            return
+        # The reset fallback (no Hold:0 in time) must still fit in close()'s wait.
+        self._begin_clean_stop_locked("the controller was closed", CLOSE_STOP_WAIT_S - 1.0)
+
+    def wait_stopped(self, timeout: float) -> bool:
+        """Block until a clean stop or an emergency stop under way has finished (the hold
+        reached Hold:0 and the reset's banner came back: nothing left in the planner). True at
+        once when no stop is under way; False after `timeout` or when the link is gone."""
+        deadline = time.monotonic() + timeout
+        while True:
+            thread = self._thread
+            with self._lock:
+                if self._stop_hold_seq is None and self._expected_reset not in ("stop", "emergency"):
+                    return True
+                if not self._connected or thread is None or not thread.is_alive():
+                    return False
+            if time.monotonic() >= deadline:
+                return False
+            time.sleep(0.01)
 
     def _finish_jog_cancel_before_close(self) -> None:
         deadline = time.monotonic() + CLOSE_JOG_WAIT_S
@@ -646,23 +680,28 @@ class Controller:
                 raise InvalidState(f"cannot stop cleanly in {self._state.value}: use unlock or emergency stop")
             if self._stop_hold_seq is not None or self._expected_reset == "stop":
                 return  # a clean stop is already under way (e.g. the one after an error)
-            running = self._run is not None and not self._run.finished
-            in_motion = self._grbl_state in ("Run", "Jog", "Home") or (
-                self._grbl_state == "Hold" and self._grbl_sub != 0
-            )
-            self._halt_run_locked(Outcome.STOPPED, "stopped by the operator")
-            self._drop_jog_locked()
-            if in_motion or (running and not self._channel.empty) or self._hold_sent:
-                # Reset only once a report asked for after the hold shows Hold:0 (or Idle):
-                # a reset while moving would raise ALARM:3 and lose the position.
-                if self._grbl_state != "Hold":
-                    self._send_hold_locked()
-                self._stop_hold_seq = self._poll_now_locked(force=True)
-                self._stop_deadline = time.monotonic() + HOLD_TIMEOUT_S
-            else:
-                self._soft_reset_locked("stop")
-            self._update_state_locked("stopping")
+            self._begin_clean_stop_locked("stopped by the operator", HOLD_TIMEOUT_S)
         self._dispatch_if_idle_thread()
+
+    def _begin_clean_stop_locked(self, reason: str, hold_timeout_s: float) -> None:
+        """End the run as `stopped`, then hold and soft-reset once Hold:0 is reported (the I/O
+        thread finishes it; after `hold_timeout_s` without Hold:0 it resets anyway)."""
+        running = self._run is not None and not self._run.finished
+        in_motion = self._grbl_state in ("Run", "Jog", "Home") or (
+            self._grbl_state == "Hold" and self._grbl_sub != 0
+        )
+        self._halt_run_locked(Outcome.STOPPED, reason)
+        self._drop_jog_locked()
+        if in_motion or (running and not self._channel.empty) or self._hold_sent:
+            # Reset only once a report asked for after the hold shows Hold:0 (or Idle):
+            # a reset while moving would raise ALARM:3 and lose the position.
+            if self._grbl_state != "Hold":
+                self._send_hold_locked()
+            self._stop_hold_seq = self._poll_now_locked(force=True)
+            self._stop_deadline = time.monotonic() + hold_timeout_s
+        else:
+            self._soft_reset_locked("stop")
+        self._update_state_locked("stopping")
 
     def emergency_stop(self) -> None:
         """Immediate soft reset (0x18). In motion GRBL answers ALARM:3 and the position is

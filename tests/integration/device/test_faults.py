@@ -120,6 +120,28 @@ def test_clean_stop_keeps_the_position_and_raises_no_alarm(make_sim, make_contro
     assert controller.wait_for_program(20.0).outcome is Outcome.COMPLETED
 
 
+@pytest.mark.parametrize("stop_first", [False, True], ids=["close", "stop-then-close"])
+def test_closing_during_a_run_leaves_the_machine_stopped_cleanly(make_sim, make_controller, wait_until,
+                                                                stop_first: bool) -> None:
+    # What a server shutdown or Ctrl-C in `opencpm program run` does. Letting go of the port
+    # right after `!` would leave GRBL in Hold:0 with the rest of the program in its planner
+    # (one `~` from anyone and it moves on), so close() finishes the clean stop first.
+    sim = make_sim(time_factor=5.0)
+    controller = make_controller(sim)
+    start_long_run(sim, controller, wait_until)
+    mark = controller.log.mark()
+    if stop_first:
+        controller.stop()  # returns at once; the stop runs on the I/O thread
+    controller.close()
+    finished = controller.log.since(mark, ProgramFinished)
+    assert [f.outcome for f in finished] == [Outcome.STOPPED]
+    assert controller.log.since(mark, AlarmEvent) == []
+    assert sim.state == "Idle", "reset after Hold:0, not left in a hold"
+    assert sim.call(lambda s: s.planner.empty), "nothing of the program is left to run"
+    assert sim.stats.alarms == 0, "no reset in motion (ALARM:3): the position is kept"
+    assert 2.0 < sim.position[0] <= 30.0 and still(sim, 0.5)
+
+
 def test_hold_and_resume(make_sim, make_controller, wait_until) -> None:
     sim = make_sim(time_factor=5.0)
     controller = make_controller(sim)
