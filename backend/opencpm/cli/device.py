@@ -25,12 +25,18 @@ first"), exit 1.
 Exit codes: 0 completed, 1 refused or failed (violations, error, alarm, mismatch), 2 unusable
 input (missing file), 3 cannot connect. Ctrl-C during a run stops the machine cleanly (hold,
 then reset) before exiting with 130.
+
+SIGTERM (what a service manager, `kill` or a container runtime sends) is handled exactly like
+Ctrl-C by both commands: a run stops the machine, the simulator removes its link. This matters
+because a process started in the background by a non-interactive shell inherits SIGINT
+*ignored*, so there SIGTERM is the only polite way to stop it.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
 import time
 from pathlib import Path
@@ -82,6 +88,16 @@ def register(commands: argparse._SubParsersAction, program: argparse._SubParsers
     run.set_defaults(handler=_run_program)
 
 
+def _terminate_like_ctrl_c() -> None:
+    """Make SIGTERM raise KeyboardInterrupt in the main thread, as Python's own SIGINT handler
+    does, so that one clean-up path serves both."""
+
+    def interrupt(_signum: int, _frame: Any) -> None:
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, interrupt)
+
+
 # ---- simulate ---------------------------------------------------------------------------------
 
 
@@ -93,6 +109,7 @@ def _run_simulate(args: argparse.Namespace) -> int:
 
     print(f"GRBL simulator ({args.preset}, time factor {args.time_factor:g}) on {args.link}; Ctrl-C to stop",
           file=sys.stderr)
+    _terminate_like_ctrl_c()
     try:
         serve_link(args.link, preset=args.preset, time_factor=args.time_factor)
     except KeyboardInterrupt:
@@ -151,6 +168,7 @@ def _run_program(args: argparse.Namespace) -> int:
     from opencpm.motion.gcode import parse_program
     from opencpm.motion.geometry import MachineKind, Side, default_profile
 
+    _terminate_like_ctrl_c()
     base: dict[str, Any] = {
         "outcome": None, "wall_s": None, "lines_total": 0, "lines_sent": 0, "lines_ok": 0,
         "lines_acked": 0, "errors": [], "alarm": None, "final_position": None, "violations": [],

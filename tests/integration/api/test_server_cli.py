@@ -209,7 +209,9 @@ def served(cli_env: dict[str, str], tmp_path: Path) -> Iterator[tuple[str, str]]
             time.sleep(0.1)
         yield base, log.read_text()
     finally:
-        process.send_signal(signal.SIGINT)
+        # SIGTERM, not SIGINT: a background job of a non-interactive shell (CI) inherits SIGINT
+        # ignored; uvicorn shuts down gracefully on either.
+        process.send_signal(signal.SIGTERM)
         try:
             process.wait(timeout=10)
         except subprocess.TimeoutExpired:

@@ -3,10 +3,14 @@
 from __future__ import annotations
 
 import json
+import os
+import signal
 import subprocess
 import sys
 import time
 from pathlib import Path
+
+import pytest
 
 OPENCPM = [sys.executable, "-m", "opencpm.cli"]
 
@@ -96,14 +100,20 @@ def test_unreachable_port_exit_code(tmp_path: Path) -> None:
     assert result["outcome"] == "not_connected"
 
 
-def test_opencpm_simulate_serves_a_link_an_external_sender_can_use(tmp_path: Path) -> None:
-    import os
-    import signal
-    import time
+def _with_default_sigint() -> None:
+    # A child of a non-interactive shell's background job inherits SIGINT ignored (and Python
+    # then installs no KeyboardInterrupt handler); restore what a terminal user has.
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
 
+
+@pytest.mark.parametrize("stop_signal", [signal.SIGINT, signal.SIGTERM], ids=["ctrl-c", "sigterm"])
+def test_opencpm_simulate_serves_a_link_an_external_sender_can_use(
+    tmp_path: Path, stop_signal: signal.Signals
+) -> None:
     link = tmp_path / "ttyGRBL"
     server = subprocess.Popen([*OPENCPM, "simulate", "--link", str(link), "--time-factor", "20"],
-                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                              preexec_fn=_with_default_sigint)
     try:
         deadline = time.monotonic() + 15
         while not os.path.exists(link):
@@ -115,8 +125,13 @@ def test_opencpm_simulate_serves_a_link_an_external_sender_can_use(tmp_path: Pat
         assert done.returncode == 0, done.stderr
         assert json.loads(done.stdout)["final_position"] == {"x": 3.0, "y": 4.0}
     finally:
-        server.send_signal(signal.SIGINT)
-        out, err = server.communicate(timeout=10)
+        server.send_signal(stop_signal)
+        try:
+            out, err = server.communicate(timeout=10)
+        except subprocess.TimeoutExpired:
+            server.kill()
+            out, err = server.communicate()
+            raise AssertionError(f"the simulator ignored {stop_signal.name}: {err}") from None
     assert server.returncode == 0, err
     assert not os.path.lexists(link), "the link is removed on exit"
 
@@ -150,3 +165,30 @@ def test_a_program_is_refused_when_the_machine_is_not_at_the_zero(make_sim, make
     assert sim.stats.lines_received - received == 2, "nothing of the program was sent"
     assert sim.position[1] == 140.0
     assert "Traceback" not in done.stderr
+
+
+@pytest.mark.parametrize("stop_signal", [signal.SIGINT, signal.SIGTERM], ids=["ctrl-c", "sigterm"])
+def test_interrupting_a_run_stops_the_machine_cleanly(
+    make_sim, tmp_path: Path, stop_signal: signal.Signals
+) -> None:
+    sim = make_sim(time_factor=1.0)
+    program = tmp_path / "long.nc"
+    program.write_text("G21 G90\nG1 X100 F300\n")  # 20 s of motion
+    run = subprocess.Popen([*OPENCPM, "program", "run", str(program), "--port", sim.port],
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                           preexec_fn=_with_default_sigint)
+    try:
+        assert sim.wait_for(lambda s: s.machine_position[0] > 1.0, timeout=15.0), "never moved"
+        run.send_signal(stop_signal)
+        _out, err = run.communicate(timeout=15)
+    finally:
+        if run.poll() is None:
+            run.kill()
+            run.communicate()
+    assert run.returncode == 130, err
+    assert "the machine was stopped" in err
+    # Stopped where it was, not driven on to X100, and with no alarm (a clean stop, not a crash).
+    assert sim.wait_for(lambda s: s.state_text == "Idle", timeout=5.0), sim.state
+    stopped_at = sim.position[0]
+    time.sleep(0.5)
+    assert sim.position[0] == stopped_at < 100.0
