@@ -83,8 +83,9 @@ from concurrent.futures import TimeoutError as FutureTimeout
 from dataclasses import dataclass, field
 from typing import Any
 
+from opencpm.motion import envelope
 from opencpm.motion.gcode import format_number
-from opencpm.motion.geometry import Box, DeviceProfile, GrblSettings
+from opencpm.motion.geometry import Box, DeviceProfile, GrblSettings, Side
 
 from . import protocol as p
 from .errors import (
@@ -1673,14 +1674,8 @@ class Controller:
 def _default_allowed_box(profile: DeviceProfile) -> Box:
     """The most restrictive safe box: travel ∩ the anatomical caps of both sides."""
     box = profile.travel
-    try:
-        from opencpm.motion.envelope import allowed_box
-        from opencpm.motion.geometry import Side
-
-        for side in (Side.RIGHT, Side.LEFT):
-            box = box.intersect(allowed_box(profile, side, None))
-    except Exception:  # the envelope module may refuse an odd profile: travel still applies
-        pass
+    for side in (Side.RIGHT, Side.LEFT):
+        box = box.intersect(envelope.allowed_box(profile, side, None))
     return box
 
 
