@@ -231,7 +231,9 @@ class MachineManager:
             self._watchdog.start()
 
     def close(self) -> None:
-        """Stop the watchdog and close every controller (the machines are not moved)."""
+        """Stop the watchdog and close every controller (server shutdown). A machine still
+        running is stopped cleanly first (Controller.close: hold, Hold:0, reset), so nothing
+        is left in GRBL's planner for anyone to resume; idle machines are not moved."""
         self._stop.set()
         if self._watchdog is not None:
             self._watchdog.join(timeout=2.0)

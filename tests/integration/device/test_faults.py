@@ -315,6 +315,34 @@ def test_manager_watchdog_holds_a_machine_flagged_not_answering(make_sim) -> Non
         manager.close()
 
 
+def test_shutting_the_manager_down_mid_run_stops_the_machine_cleanly(make_sim) -> None:
+    # The server's shutdown (SIGTERM, a deploy) while a machine runs: it must not walk away
+    # from a GRBL holding the rest of the program in its planner.
+    from opencpm.device.lease import ClientIdentity
+    from opencpm.device.manager import MachineConfig, MachineManager
+    from opencpm.motion.geometry import published_ankle_profile
+
+    sim = make_sim(time_factor=5.0)
+    manager = MachineManager()
+    manager.start()
+    try:
+        manager.load([MachineConfig(1, "ankle", sim.port, published_ankle_profile())])
+        assert manager.wait_connected(1, 10.0)
+        manager.take_control(1, ClientIdentity(key="k", owner="o", user_id=1, username="alice"))
+        manager.run_program(1, LONG_MOVES, owner="o")
+        deadline = time.monotonic() + 10.0
+        while sim.position[0] < 2.0:
+            manager.heartbeat(1, "k")
+            assert time.monotonic() < deadline, "never moved"
+            time.sleep(0.05)
+        assert manager.view(1)["state"] == "running"
+    finally:
+        manager.close()
+    assert sim.state == "Idle" and sim.call(lambda s: s.planner.empty)
+    assert sim.stats.alarms == 0, "stopped with a hold, not a reset in motion"
+    assert still(sim, 0.5)
+
+
 def test_a_lease_timeout_above_0_9_s_is_refused() -> None:
     # D11: "held within one second" must hold whatever the configuration says.
     from opencpm.device.manager import MachineManager
