@@ -72,6 +72,7 @@ Safety rules this module owns (see ../shared/GRBL.md for the sender bugs they pr
 
 from __future__ import annotations
 
+import logging
 import math
 import re
 import threading
@@ -124,6 +125,7 @@ from .streamer import DEFAULT_RX_SIZE, LineChannel, ProgramStream, StreamTag
 from .transport import DEFAULT_BAUD, Transport
 
 S = ControllerState
+_log = logging.getLogger(__name__)
 
 DEFAULT_JOG_FEED_CAP = 300.0  # mm/min: manual moves with a patient on the machine stay slow
 JOG_DT_S = 0.04  # length of one continuous-jog increment, in seconds of motion (jogging.md)
@@ -1155,7 +1157,7 @@ class Controller:
                 try:
                     callback(event)
                 except Exception:  # a broken subscriber must not stop the machine's thread
-                    pass
+                    _log.exception("%s: event subscriber failed on %s", self.name, type(event).__name__)
 
     def _dispatch_if_idle_thread(self) -> None:
         """Events from commands are delivered by the I/O thread; without one (not started,

@@ -79,6 +79,22 @@ def test_send_and_wait_keeps_one_line_in_flight(make_sim, make_controller, wait_
     assert abs(sim.position[0] - end[0]) <= STEP_MM and abs(sim.position[1] - end[1]) <= STEP_MM
 
 
+def test_a_failing_event_subscriber_is_logged_and_the_run_goes_on(make_sim, make_controller, caplog) -> None:
+    sim = make_sim(time_factor=40.0)
+    controller = make_controller(sim)
+
+    def broken(event: object) -> None:
+        raise RuntimeError("subscriber bug")
+
+    controller.subscribe(broken)
+    lines, end = circle_segments(20)
+    controller.run_program(lines, label="with a broken subscriber")
+    finished = controller.wait_for_program(30.0)
+    assert finished is not None and finished.outcome is Outcome.COMPLETED
+    failures = [r for r in caplog.records if "event subscriber failed" in r.getMessage()]
+    assert failures and failures[0].exc_info is not None
+
+
 def test_error_mid_stream_stops_cleanly_and_reports_the_source_line(make_sim, make_controller, wait_until) -> None:
     sim = make_sim(time_factor=10.0)
     controller = make_controller(sim)
