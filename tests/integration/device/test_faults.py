@@ -120,9 +120,9 @@ def test_clean_stop_keeps_the_position_and_raises_no_alarm(make_sim, make_contro
     assert controller.wait_for_program(20.0).outcome is Outcome.COMPLETED
 
 
-@pytest.mark.parametrize("stop_first", [False, True], ids=["close", "stop-then-close"])
+@pytest.mark.parametrize("before_close", [None, "stop", "hold"])
 def test_closing_during_a_run_leaves_the_machine_stopped_cleanly(make_sim, make_controller, wait_until,
-                                                                stop_first: bool) -> None:
+                                                                before_close: str | None) -> None:
     # What a server shutdown or Ctrl-C in `opencpm program run` does. Letting go of the port
     # right after `!` would leave GRBL in Hold:0 with the rest of the program in its planner
     # (one `~` from anyone and it moves on), so close() finishes the clean stop first.
@@ -130,8 +130,11 @@ def test_closing_during_a_run_leaves_the_machine_stopped_cleanly(make_sim, make_
     controller = make_controller(sim)
     start_long_run(sim, controller, wait_until)
     mark = controller.log.mark()
-    if stop_first:
+    if before_close == "stop":
         controller.stop()  # returns at once; the stop runs on the I/O thread
+    elif before_close == "hold":  # paused by the therapist, then the server shuts down
+        controller.hold()
+        wait_until(lambda: sim.state == "Hold:0", 10.0)
     controller.close()
     finished = controller.log.since(mark, ProgramFinished)
     assert [f.outcome for f in finished] == [Outcome.STOPPED]
