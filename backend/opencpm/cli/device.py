@@ -24,7 +24,7 @@ first"), exit 1.
 
 Exit codes: 0 completed, 1 refused or failed (violations, error, alarm, mismatch), 2 unusable
 input (missing file), 3 cannot connect. Ctrl-C during a run stops the machine cleanly (hold,
-then reset) before exiting with 130.
+then reset) before exiting with 130; further Ctrl-Cs are ignored until it has stopped.
 
 SIGTERM (what a service manager, `kill` or a container runtime sends) is handled exactly like
 Ctrl-C by both commands: a run stops the machine, the simulator removes its link. This matters
@@ -96,6 +96,11 @@ def _terminate_like_ctrl_c() -> None:
         raise KeyboardInterrupt
 
     signal.signal(signal.SIGTERM, interrupt)
+
+
+def _ignore_interrupts() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
 
 
 # ---- simulate ---------------------------------------------------------------------------------
@@ -245,12 +250,16 @@ def _run_program(args: argparse.Namespace) -> int:
                     finished = controller.wait_for_program(5.0)
                     break
         except KeyboardInterrupt:
+            # A second Ctrl-C must not cut the clean stop short (it takes a few seconds at
+            # most, bounded by Controller.close).
+            _ignore_interrupts()
+            bar.done()
+            print("interrupted: stopping the machine (hold, then reset)...", file=sys.stderr)
             try:
                 controller.stop()
             except DeviceError:
                 controller.emergency_stop()
             controller.wait_for_program(5.0)
-            bar.done()
             print("interrupted: the machine was stopped", file=sys.stderr)
             return 130
         bar.done()

@@ -167,9 +167,10 @@ def test_a_program_is_refused_when_the_machine_is_not_at_the_zero(make_sim, make
     assert "Traceback" not in done.stderr
 
 
-@pytest.mark.parametrize("stop_signal", [signal.SIGINT, signal.SIGTERM], ids=["ctrl-c", "sigterm"])
+@pytest.mark.parametrize("stop_signals", [[signal.SIGINT], [signal.SIGTERM], [signal.SIGINT] * 3],
+                         ids=["ctrl-c", "sigterm", "impatient-ctrl-c"])
 def test_interrupting_a_run_stops_the_machine_cleanly(
-    make_sim, tmp_path: Path, stop_signal: signal.Signals
+    make_sim, tmp_path: Path, stop_signals: list[signal.Signals]
 ) -> None:
     sim = make_sim(time_factor=1.0)
     program = tmp_path / "long.nc"
@@ -179,7 +180,9 @@ def test_interrupting_a_run_stops_the_machine_cleanly(
                            preexec_fn=_with_default_sigint)
     try:
         assert sim.wait_for(lambda s: s.machine_position[0] > 1.0, timeout=15.0), "never moved"
-        run.send_signal(stop_signal)
+        for stop_signal in stop_signals:  # repeated ones must not cut the clean stop short
+            run.send_signal(stop_signal)
+            time.sleep(0.05)
         _out, err = run.communicate(timeout=15)
     finally:
         if run.poll() is None:
