@@ -43,7 +43,9 @@ Safety rules this module owns (see ../shared/GRBL.md for the sender bugs they pr
   confirms the position (`confirm_position`).
 - A settings mismatch between `$$` and the profile blocks runs and jogs until acknowledged.
 - A program runs only from the point its limit proof started from (`start`, the workpiece
-  zero), within half a motor step: G91 moves and I/J arcs depend on the start. Go to zero is a
+  zero), within half a motor step: G91 moves and I/J arcs depend on the start. That (and the
+  allowed-box check of go to zero) is judged from a status report requested by the command,
+  never from the last one, which may predate the end of the previous move. Go to zero is a
   straight G1, allowed only from inside the allowed box (convex, holds the zero) and capped to
   the jog feed. Every run first resets the feed override to 100 % (0x90).
 - After `error:N` mid-stream the clean stop runs by itself, whatever the last report said:
@@ -139,6 +141,7 @@ RESET_BANNER_WAIT_S = 3.0
 COMMAND_TIMEOUT_S = 3.0
 SILENCE_TIMEOUT_S = 3.0  # no byte for this long while polling: "controller not answering"
 CLOSE_JOG_WAIT_S = 0.5  # close(): how long to wait for the in-flight jog line's `ok`
+FRESH_STATUS_WAIT_S = 1.0  # run / go to zero: how long to wait for a report requested now
 CLOSE_STOP_WAIT_S = 5.0  # close(): how long a clean stop of a run may take (decelerate + reset)
 HOLD_TIMEOUT_S = 15.0  # a clean stop that never reaches Hold:0 falls back to a reset
 BACKOFF_S = (0.2, 0.5, 1.0, 2.0, 5.0)
@@ -574,11 +577,7 @@ class Controller:
             raise ProgramRejected("the program has no lines to send")
         with self._lock:
             self._require_ready_to_move("run a program")
-            at_start = self._at_start_locked(start)
-        if not at_start and self._waits_allowed():
-            # The last report may predate the end of the previous move (e.g. right after go
-            # to zero): judge from a report requested now.
-            self._wait_fresh_status(0.5)
+        self._require_fresh_position("run a program")
         with self._lock:
             self._require_ready_to_move("run a program")
             self._require_at_start(start)
@@ -595,6 +594,9 @@ class Controller:
         straight line stays inside it. From outside, jog back in first (jogs toward the box
         are allowed)."""
         feed = _positive_feed(feed, self.jog_feed_cap)
+        with self._lock:
+            self._require_ready_to_move("go to zero")
+        self._require_fresh_position("go to zero")
         with self._lock:
             self._require_ready_to_move("go to zero")
             self._require_inside_allowed_box("go to zero")
@@ -952,21 +954,36 @@ class Controller:
         except FutureTimeout:
             raise CommandFailed(f"{what}: the controller did not answer") from None
 
-    def _wait_fresh_status(self, timeout: float = 1.0) -> None:
+    def _wait_fresh_status(self, timeout: float = 1.0) -> bool:
         """After a command that changes what reports say (new zero, unlock), wait for a report
-        requested after it, so that the caller's next snapshot shows the new state."""
+        requested after it, so that the caller's next snapshot shows the new state. True when
+        that report arrived within `timeout`."""
         with self._lock:
             if not self._connected:
-                return
+                return False
             wanted = self._poll_now_locked(force=True)
         if not self._waits_allowed():
-            return
+            return False
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             with self._lock:
-                if self._status_seq >= wanted or not self._connected:
-                    return
+                if self._status_seq >= wanted:
+                    return True
+                if not self._connected:
+                    return False
             time.sleep(0.005)
+        return False
+
+    def _require_fresh_position(self, what: str) -> None:
+        """Motion that is judged by where the machine is (a run from its proven start, go to
+        zero from inside the box) is judged from a report requested now: the last one may
+        predate the end of the previous move. A run that ended at X5 can leave a report that
+        still says X0, and a program proven from X0 would then be streamed from X5."""
+        if not self._waits_allowed():
+            raise InvalidState(f"cannot {what} from an event callback: the position must be "
+                               "confirmed by a fresh status report first")
+        if not self._wait_fresh_status(FRESH_STATUS_WAIT_S):
+            raise PositionUntrusted(f"cannot {what}: the machine did not report its position")
 
     def _write_locked(self, data: bytes) -> None:
         if b"\n" in data:

@@ -226,10 +226,10 @@ def test_a_garbled_ok_does_not_hang_the_run(make_sim, make_controller, wait_unti
     from opencpm.device.events import MessageEvent, StatusEvent
 
     sim = make_sim(time_factor=20.0)
-    controller = make_controller(sim, poll_hz=1.0)  # a quiet line: the next output is our `ok`
+    controller = make_controller(sim, poll_hz=1.0)
     mark = controller.log.mark()
     controller.log.wait_for(StatusEvent, since=mark, timeout=3.0)
-    sim.faults.corrupt_output(after=0, mask=0x04)  # "ok" arrives as "kk": unreadable
+    sim.faults.corrupt_next_line("ok", mask=0x04)  # "ok" arrives as "kk": unreadable
     controller.run_program(["G21"], label="noisy")
     finished = controller.wait_for_program(5.0)
     assert finished is not None and finished.outcome is Outcome.ERROR

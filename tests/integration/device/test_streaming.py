@@ -225,7 +225,7 @@ def test_every_run_first_restores_the_modes_the_limit_proof_assumes(make_sim, ma
     # program's "X10" would mean 10 inches further, 259 mm instead of 10 mm.
     sim = make_sim(time_factor=40.0)
     controller = make_controller(sim)
-    controller.run_program(["G1X5F600", "G91", "G20"], label="leaves G91 G20 behind")
+    controller.run_program(["G1X5F600", "G0X0", "G91", "G20"], label="leaves G91 G20 behind")
     assert controller.wait_for_program(10.0).outcome is Outcome.COMPLETED
     controller.run_program(["G1X10F600"], label="absolute mm")
     finished = controller.wait_for_program(10.0)
@@ -263,6 +263,23 @@ def test_a_program_runs_only_from_the_point_it_was_checked_from(make_sim, make_c
     assert controller.wait_for_program(20.0).outcome is Outcome.COMPLETED
     wait_until(lambda: controller.snapshot().state is ControllerState.IDLE, 5.0)
     assert sim.position[:2] == (0.0, 40.0)
+
+
+def test_the_start_is_judged_from_a_fresh_report_right_after_a_run(make_sim, make_controller) -> None:
+    # The end of a run is known from the answers (the drain's `ok`), often before any status
+    # report shows where the move ended: the last report can still say X0 while the machine
+    # stands at X5. A program proven from X0 must not be streamed from there.
+    sim = make_sim(time_factor=40.0)
+    controller = make_controller(sim)
+    for _ in range(3):
+        controller.run_program(["G1X5F600"], label="ends at X5")
+        assert controller.wait_for_program(10.0).outcome is Outcome.COMPLETED
+        received = sim.stats.lines_received
+        with pytest.raises(NotAtProgramStart):
+            controller.run_program(["G1X10F600"], label="proven from the zero")
+        assert sim.stats.lines_received == received, "nothing was sent"
+        controller.go_to_zero(600.0)
+        assert controller.wait_for_program(10.0).outcome is Outcome.COMPLETED
 
 
 def test_go_to_zero_only_from_inside_the_allowed_box(make_sim, make_controller, wait_until) -> None:

@@ -536,6 +536,16 @@ def test_corrupted_bytes(fresh_grbl: Fresh) -> None:
     assert client.response("G4 P0") == "ok"
 
 
+def test_corrupting_the_next_line_with_a_prefix_spares_what_comes_before(fresh_grbl: Fresh) -> None:
+    handle, client = fresh_grbl()
+    handle.faults.corrupt_next_line("ok")
+    report = client.status_line()
+    assert report is not None and report.startswith("<Idle|")
+    client.write("G4 P0\n")
+    assert client.read_lines(0.3) == ["kk"]
+    assert client.response("G4 P0") == "ok", "only once"
+
+
 def test_a_controller_that_stops_answering(fresh_grbl: Fresh) -> None:
     handle, client = fresh_grbl(time_factor=5)
     client.command("G1 X-20 F1000")

@@ -106,6 +106,7 @@ class GrblSimulator:
         self.position_lost = False
         self.answering = True
         self._corrupt_output: dict[int, int] = {}  # output byte index -> xor mask
+        self._corrupt_line: tuple[str, int] | None = None  # (line prefix, xor mask), once
         self._output_count = 0
         self._corrupt_input: dict[int, int] = {}  # input byte index -> xor mask
         self._input_count = 0
@@ -802,6 +803,9 @@ class GrblSimulator:
         if not self.answering:
             return
         data = bytearray(text.encode("latin-1"))
+        if self._corrupt_line is not None and text.startswith(self._corrupt_line[0]):
+            data[0] ^= self._corrupt_line[1]
+            self._corrupt_line = None
         if self._corrupt_output:
             for offset in range(len(data)):
                 data[offset] ^= self._corrupt_output.pop(self._output_count + offset, 0)
@@ -814,6 +818,11 @@ class GrblSimulator:
     def corrupt_output(self, after: int = 0, mask: int = 0x04) -> None:
         """XOR the byte `after` bytes from now in the output with `mask` (a line noise hit)."""
         self._corrupt_output[self._output_count + after] = mask
+
+    def corrupt_next_line(self, prefix: str, mask: int = 0x04) -> None:
+        """XOR the first byte of the next output line starting with `prefix` (e.g. "ok") with
+        `mask`, whatever is sent before it (status reports come at their own pace)."""
+        self._corrupt_line = (prefix, mask)
 
     def corrupt_input(self, after: int = 0, mask: int = 0x04) -> None:
         """XOR the byte `after` bytes from now in the input with `mask`."""

@@ -291,6 +291,11 @@ class Faults:
         with self._handle._lock:
             self._handle.simulator.corrupt_output(after, mask)
 
+    def corrupt_next_line(self, prefix: str, mask: int = 0x04) -> None:
+        """Flip bits (`mask`) of the first byte of the next output line starting with `prefix`."""
+        with self._handle._lock:
+            self._handle.simulator.corrupt_next_line(prefix, mask)
+
     def corrupt_input(self, after: int = 0, mask: int = 0x04) -> None:
         """Flip bits (`mask`) of the input byte `after` bytes from now."""
         with self._handle._lock:
