@@ -21,6 +21,7 @@ ROLES = ("admin", "therapist", "patient")
 DEMO_PASSWORD = "demo-password"
 """Demo accounts' password in development mode only: in production it would be a known
 password on real accounts, so seed-demo then requires --password."""
+SHUTDOWN_GRACE_S = 3  # serve: how long open connections may delay the shutdown
 
 
 def register(commands: argparse._SubParsersAction) -> None:
@@ -203,9 +204,13 @@ def _serve(args: argparse.Namespace, settings: Settings) -> int:
     _ensure_default_machines(settings)
     print(f"OpenCPM on http://{settings.host}:{settings.port}  "
           f"(API docs: http://{settings.host}:{settings.port}/docs)", flush=True)
-    # One worker on purpose: the device manager in this process owns the serial ports.
+    # One worker on purpose: the device manager in this process owns the serial ports. The
+    # graceful-shutdown timeout bounds how long open connections can delay the lifespan
+    # shutdown, which stops the machines (a controlling socket that closes lets the lease
+    # watchdog hold its machine within a second anyway).
     uvicorn.run(create_app(settings), host=settings.host, port=settings.port, workers=1,
-                log_level="info", proxy_headers=False)
+                log_level="info", proxy_headers=False,
+                timeout_graceful_shutdown=SHUTDOWN_GRACE_S)
     return 0
 
 

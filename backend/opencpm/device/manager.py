@@ -42,6 +42,7 @@ get them in order. Without a loop (scripts, tests) watchers are called on the em
 from __future__ import annotations
 
 import asyncio
+import atexit
 import logging
 import threading
 import time
@@ -223,8 +224,11 @@ class MachineManager:
     # ---- lifecycle ---------------------------------------------------------------------------
 
     def start(self, loop: asyncio.AbstractEventLoop | None = None) -> None:
-        """Bind the event loop watchers run on and start the watchdog thread."""
+        """Bind the event loop watchers run on and start the watchdog thread. Until `close()`,
+        an exit of the process that skips it (uvicorn's forced exit on a second Ctrl-C skips
+        the lifespan shutdown) still closes every controller, i.e. stops what moves."""
         self._loop = loop
+        atexit.register(self._close_at_exit)
         if self._watchdog is None:
             self._stop.clear()
             self._watchdog = threading.Thread(target=self._watch_leases, name="lease-watchdog", daemon=True)
@@ -234,6 +238,7 @@ class MachineManager:
         """Stop the watchdog and close every controller (server shutdown). A machine still
         running is stopped cleanly first (Controller.close: hold, Hold:0, reset), so nothing
         is left in GRBL's planner for anyone to resume; idle machines are not moved."""
+        atexit.unregister(self._close_at_exit)
         self._stop.set()
         if self._watchdog is not None:
             self._watchdog.join(timeout=2.0)
@@ -243,6 +248,12 @@ class MachineManager:
         for machine in machines:
             self._close_controller(machine)
         self._loop = None
+
+    def _close_at_exit(self) -> None:
+        # The serial port closing with the process does not stop GRBL: it would run what is
+        # in its planner and RX buffer to the end, patient or not.
+        log.warning("exiting without a shutdown of the machine manager: stopping the machines")
+        self.close()
 
     # ---- registry ------------------------------------------------------------------------------
 

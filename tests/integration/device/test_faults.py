@@ -346,6 +346,36 @@ def test_shutting_the_manager_down_mid_run_stops_the_machine_cleanly(make_sim) -
     assert still(sim, 0.5)
 
 
+EXIT_WITHOUT_CLOSING = """
+import sys, time
+from opencpm.device.lease import ClientIdentity
+from opencpm.device.manager import MachineConfig, MachineManager
+from opencpm.motion.geometry import published_ankle_profile
+
+manager = MachineManager()
+manager.start()
+manager.load([MachineConfig(1, "ankle", sys.argv[1], published_ankle_profile())])
+assert manager.wait_connected(1, 10.0)
+manager.take_control(1, ClientIdentity(key="k", owner="o", user_id=1, username="alice"))
+manager.jog_step(1, "k", -60.0, 0.0, 300.0)  # 12 s of motion
+time.sleep(0.5)
+print("exiting", flush=True)  # without manager.close(): a script's bug, an unhandled error
+"""
+
+
+def test_a_process_exiting_without_closing_the_manager_still_stops_the_machines(make_sim) -> None:
+    import subprocess
+    import sys
+
+    sim = make_sim(time_factor=1.0)
+    done = subprocess.run([sys.executable, "-c", EXIT_WITHOUT_CLOSING, sim.port],
+                          capture_output=True, text=True, timeout=30)
+    assert done.returncode == 0 and "exiting" in done.stdout, done.stderr
+    assert sim.wait_for(lambda s: s.state_text == "Idle", timeout=3.0), sim.state
+    assert still(sim, 0.5) and sim.position[0] > -20.0, "the jog went on after the process"
+    assert "stopping the machines" in done.stderr
+
+
 def test_a_lease_timeout_above_0_9_s_is_refused() -> None:
     # D11: "held within one second" must hold whatever the configuration says.
     from opencpm.device.manager import MachineManager
