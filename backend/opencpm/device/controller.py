@@ -53,7 +53,8 @@ Safety rules this module owns (see ../shared/GRBL.md for the sender bugs they pr
   is refused meanwhile ("only stop is possible").
 - `!` is sent only while GRBL is in Run/Jog; a clean stop is `!` -> wait for Hold:0 (from a
   report requested after the hold) -> 0x18, so the position is kept and no alarm is raised.
-- Jogs: every target is clamped to the allowed box (work coordinates) before it is sent, along
+- Jogs: every target is clamped to the allowed box (work coordinates) before it is sent, from
+  a base that is the planned end of the jog under way or a report requested now, along
   the requested vector (never axis by axis: no move on an axis nobody asked for); from outside
   the box an axis may only approach it; feed capped; at most one unacknowledged jog line (step
   jogs queue behind it); 0x85 only after that line's `ok` (no ghost jog), also on `close()`.
@@ -809,6 +810,7 @@ class Controller:
         if not (math.isfinite(dx) and math.isfinite(dy)):
             raise InvalidState("the jog distance must be a finite number")
         feed = _positive_feed(feed, self.jog_feed_cap)
+        self._confirm_jog_base()
         with self._lock:
             self._require_jog_allowed(continuous=False)
             self._hold_reason = ""
@@ -834,6 +836,7 @@ class Controller:
         if norm == 0.0:
             raise InvalidState("the jog direction must be a non-zero vector")
         feed = _positive_feed(feed, self.jog_feed_cap)
+        self._confirm_jog_base()
         with self._lock:
             self._require_jog_allowed(continuous=True)
             self._hold_reason = ""
@@ -1080,15 +1083,28 @@ class Controller:
             or self._grbl_state == "Jog"
         )
 
+    def _confirm_jog_base(self) -> None:
+        """Jog lines are relative (G91) and clamped from their base: when the base is the
+        reported position (no jog under way), it must come from a report requested now —
+        right after a run the last one may still show where the run started, and a jog to the
+        edge of the box would end beyond it by the difference."""
+        with self._lock:
+            if self._state is not S.IDLE or self._jog_base_is_planned_locked():
+                return  # refused by the caller's own checks, or based on the planned end
+        self._require_fresh_position("jog")
+
+    def _jog_base_is_planned_locked(self) -> bool:
+        return self._jog_target is not None and (
+            self._jog_in_flight is not None
+            or bool(self._jog_pending)
+            or self._grbl_state == "Jog"
+            or self._jog_idle_seq is not None
+        )
+
     def _jog_base_locked(self) -> tuple[float, float]:
         """Where the next jog starts: the end of the last jog line while one may still be
         moving, else the reported work position."""
-        if self._jog_target is not None and (
-            self._jog_in_flight is not None
-            or self._jog_pending
-            or self._grbl_state == "Jog"
-            or self._jog_idle_seq is not None
-        ):
+        if self._jog_base_is_planned_locked():
             return self._jog_target
         work = self._tracker.work
         if work is None:

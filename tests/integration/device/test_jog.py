@@ -8,7 +8,7 @@ import time
 import pytest
 
 from opencpm.device.errors import InvalidState
-from opencpm.device.events import ControllerState
+from opencpm.device.events import ControllerState, Outcome
 from opencpm.motion.geometry import Box
 
 STEP_MM = 1 / 25
@@ -132,6 +132,36 @@ def test_a_step_jog_beyond_the_limit_is_clamped_never_sent_raw(make_sim, make_co
     time.sleep(0.2)
     assert sim.stats.lines_received == received
     assert sim.position[0] == pytest.approx(4.0, abs=1e-6)
+
+
+@pytest.mark.parametrize("hold_to_run", [False, True], ids=["step", "hold-to-run"])
+def test_a_jog_right_after_a_run_is_clamped_from_where_the_machine_really_is(
+    make_sim, make_controller, wait_until, hold_to_run: bool
+) -> None:
+    # Jog lines are relative (G91). The end of a run is known from the answers, often before
+    # a report shows where it ended: clamped from a report that still said X0, a jog "to the
+    # edge" from the real X5 would end 5 mm beyond the patient's limit.
+    sim = make_sim(time_factor=40.0)
+    controller = make_controller(sim)
+    controller.set_allowed_box(Box(x_min=-10.0, x_max=20.0, y_min=-10.0, y_max=10.0))
+    controller.run_program(["G1X5F600"], label="ends at X5")
+    assert controller.wait_for_program(10.0).outcome is Outcome.COMPLETED
+    if hold_to_run:
+        controller.jog_start(1.0, 0.0, 300.0)
+        wait_until(lambda: sim.position[0] > 19.0, 10.0)
+        time.sleep(0.2)
+        controller.jog_release()
+    else:
+        request = controller.jog_step(100.0, 0.0, 300.0)
+        assert request.clamped and request.target == (20.0, 0.0)
+    wait_until(lambda: controller.snapshot().state is ControllerState.IDLE and still_for(sim, 0.3), 10.0)
+    assert sim.position[0] == pytest.approx(20.0, abs=0.02), "stopped at the edge, not beyond it"
+
+
+def still_for(sim, seconds: float) -> bool:
+    before = sim.position
+    time.sleep(seconds)
+    return sim.position == before
 
 
 def test_jog_feed_is_capped_and_jogs_are_refused_while_running(make_sim, make_controller, wait_until) -> None:
