@@ -249,6 +249,7 @@ class _CommandTag:
 @dataclass(eq=False, slots=True)
 class _JogTag:
     text: str
+    base: tuple[float, float]  # where the line starts (the previous line's target)
     target: tuple[float, float]
 
 
@@ -352,7 +353,7 @@ class Controller:
         self._stop_deadline = 0.0
         self._error_stop = False  # the clean stop after a mid-stream error is under way
         self._jog: _ContinuousJog | None = None
-        self._jog_pending: deque[tuple[str, tuple[float, float]]] = deque()
+        self._jog_pending: deque[_JogTag] = deque()
         self._jog_in_flight: _JogTag | None = None
         self._jog_target: tuple[float, float] | None = None  # where the last jog line ends
         self._jog_cancel_pending = False
@@ -820,7 +821,7 @@ class Controller:
             clamped = abs(target[0] - requested[0]) > 1e-9 or abs(target[1] - requested[1]) > 1e-9
             line = self._jog_line(base, target, feed)
             if line is not None:
-                self._jog_pending.append((line, target))
+                self._jog_pending.append(_JogTag(line, base, target))
                 self._jog_target = target
                 self._pump_jog_locked()
                 self._update_state_locked("jog")
@@ -1131,18 +1132,17 @@ class Controller:
             line = self._jog_line(base, target, jog.feed)
             if line is None:
                 return  # at the edge of the allowed box: the machine stops there
-            self._jog_pending.append((line, target))
+            self._jog_pending.append(_JogTag(line, base, target))
         if not self._jog_pending:
             return
-        line, target = self._jog_pending[0]
-        if not self._channel.can_send(line):
+        tag = self._jog_pending[0]
+        if not self._channel.can_send(tag.text):
             return
         self._jog_pending.popleft()
-        tag = _JogTag(line, target)
-        self._channel.sent(line, tag)
+        self._channel.sent(tag.text, tag)
         self._jog_in_flight = tag
-        self._jog_target = target
-        self._write_locked(line.encode("ascii") + b"\n")
+        self._jog_target = tag.target
+        self._write_locked(tag.text.encode("ascii") + b"\n")
 
     def _cancel_jog_locked(self) -> None:
         """Stop jogging: no new lines; 0x85 now if no jog line is unacknowledged, else right
@@ -1533,8 +1533,11 @@ class Controller:
                 meaning = p.error_meaning(code or 0)
                 self._last_error = ErrorEvent(line=None, code=code or 0, meaning=meaning, text=entry.text)
                 self._emit_locked(self._last_error)
-                self._jog_pending.clear()
+                self._jog_pending.clear()  # relative to the refused line's target
                 self._jog = None
+                # The refused line moved nothing (at most one is unacknowledged, so it was
+                # the last one sent): later jogs start where it would have started.
+                self._jog_target = tag.base
             if self._jog_cancel_pending:
                 self._send_jog_cancel_locked()
             else:

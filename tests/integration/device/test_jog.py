@@ -158,6 +158,25 @@ def test_a_jog_right_after_a_run_is_clamped_from_where_the_machine_really_is(
     assert sim.position[0] == pytest.approx(20.0, abs=0.02), "stopped at the edge, not beyond it"
 
 
+def test_a_jog_line_grbl_refused_does_not_shift_the_next_jogs_clamp(make_sim, make_controller, wait_until) -> None:
+    # A refused jog line moved nothing: the next jog's base is where the machine is, not the
+    # refused line's target (else a jog to the far edge would overshoot it by that much).
+    from opencpm.device.events import ErrorEvent
+
+    sim = make_sim(time_factor=20.0)
+    controller = make_controller(sim, poll_hz=1.0)  # reports are rare: the next jog comes first
+    controller.set_allowed_box(Box(x_min=-10.0, x_max=20.0, y_min=-10.0, y_max=10.0))
+    mark = controller.log.mark()
+    sim.faults.corrupt_input(after=3)  # line noise: "$J=G21..." arrives as "$J=C21...": refused
+    controller.jog_step(10.0, 0.0, 300.0)
+    controller.log.wait_for(ErrorEvent, since=mark, timeout=5.0)
+    assert sim.position[0] == 0.0
+    request = controller.jog_step(-100.0, 0.0, 300.0)
+    assert request.target == (-10.0, 0.0)
+    wait_until(lambda: controller.snapshot().state is ControllerState.IDLE and still_for(sim, 0.3), 10.0)
+    assert sim.position[0] == pytest.approx(-10.0, abs=0.02), "stopped at the edge, not beyond it"
+
+
 def still_for(sim, seconds: float) -> bool:
     before = sim.position
     time.sleep(seconds)
