@@ -54,7 +54,8 @@ Safety rules this module owns (see ../shared/GRBL.md for the sender bugs they pr
 - `!` is sent only while GRBL is in Run/Jog; a clean stop is `!` -> wait for Hold:0 (from a
   report requested after the hold) -> 0x18, so the position is kept and no alarm is raised.
 - Jogs: every target is clamped to the allowed box (work coordinates) before it is sent, from
-  a base that is the planned end of the jog under way or a report requested now, along
+  a base that is the planned end of the jog under way (never of a cancelled one: a new jog
+  waits until that has stopped) or a report requested now, along
   the requested vector (never axis by axis: no move on an axis nobody asked for); from outside
   the box an axis may only approach it; feed capped; at most one unacknowledged jog line (step
   jogs queue behind it); 0x85 only after that line's `ok` (no ghost jog), also on `close()`.
@@ -142,6 +143,7 @@ RESET_BANNER_WAIT_S = 3.0
 COMMAND_TIMEOUT_S = 3.0
 SILENCE_TIMEOUT_S = 3.0  # no byte for this long while polling: "controller not answering"
 CLOSE_JOG_WAIT_S = 0.5  # close(): how long to wait for the in-flight jog line's `ok`
+JOG_STOP_WAIT_S = 2.0  # a jog requested while the last one is being cancelled waits this long
 FRESH_STATUS_WAIT_S = 1.0  # run / go to zero: how long to wait for a report requested now
 CLOSE_STOP_WAIT_S = 5.0  # close(): how long a clean stop of a run may take (decelerate + reset)
 HOLD_TIMEOUT_S = 15.0  # a clean stop that never reaches Hold:0 falls back to a reset
@@ -357,6 +359,7 @@ class Controller:
         self._jog_in_flight: _JogTag | None = None
         self._jog_target: tuple[float, float] | None = None  # where the last jog line ends
         self._jog_cancel_pending = False
+        self._jog_cancelled = False  # 0x85 sent: stopping short of _jog_target, until Idle
         self._jog_idle_seq: int | None = None  # a jog ends at an Idle report after this poll
         self._allowed_box_override: Box | None = None
         self._default_box = _default_allowed_box(profile)
@@ -807,7 +810,9 @@ class Controller:
             self._allowed_box_override = None if box is None else box.intersect(self.profile.travel)
 
     def jog_step(self, dx: float, dy: float, feed: float) -> JogRequest:
-        """Jog by (dx, dy) mm at `feed` mm/min (capped), clamped to the allowed box."""
+        """Jog by (dx, dy) mm at `feed` mm/min (capped), clamped to the allowed box. Right
+        after a jog was cancelled (released, held) it first waits, up to JOG_STOP_WAIT_S, for
+        that one to stop: only then is it known where this one starts."""
         if not (math.isfinite(dx) and math.isfinite(dy)):
             raise InvalidState("the jog distance must be a finite number")
         feed = _positive_feed(feed, self.jog_feed_cap)
@@ -1089,9 +1094,21 @@ class Controller:
         reported position (no jog under way), it must come from a report requested now —
         right after a run the last one may still show where the run started, and a jog to the
         edge of the box would end beyond it by the difference."""
-        with self._lock:
-            if self._state is not S.IDLE or self._jog_base_is_planned_locked():
-                return  # refused by the caller's own checks, or based on the planned end
+        deadline = time.monotonic() + JOG_STOP_WAIT_S
+        while True:
+            with self._lock:
+                # A cancelled jog stops short of its planned end: wait until it has stopped
+                # (a fraction of a second) to know where the next one starts.
+                stopping = self._jog_cancel_pending or self._jog_cancelled
+                if not stopping:
+                    if self._state is not S.IDLE or self._jog_base_is_planned_locked():
+                        return  # refused by the caller's own checks, or based on the planned end
+                    break
+                if not self._connected:
+                    return
+            if not self._waits_allowed() or time.monotonic() >= deadline:
+                raise InvalidState("the previous jog is still stopping: try again in a moment")
+            time.sleep(0.005)
         self._require_fresh_position("jog")
 
     def _jog_base_is_planned_locked(self) -> bool:
@@ -1159,6 +1176,7 @@ class Controller:
 
     def _send_jog_cancel_locked(self) -> None:
         self._jog_cancel_pending = False
+        self._jog_cancelled = True
         self._write_locked(p.Realtime.JOG_CANCEL)
         self._jog_idle_seq = self._poll_now_locked(force=True)
 
@@ -1167,6 +1185,7 @@ class Controller:
         self._jog = None
         self._jog_pending.clear()
         self._jog_cancel_pending = False
+        self._jog_cancelled = False
         self._jog_idle_seq = None
 
     # =========================================================================================
@@ -1602,6 +1621,7 @@ class Controller:
                 self._stop_hold_seq = None
         if self._jog_idle_seq is not None and seq >= self._jog_idle_seq and status.state != "Jog":
             self._jog_idle_seq = None
+            self._jog_cancelled = False
             self._jog_target = None
         if tracked is not None and self._connected:
             self._emit_locked(

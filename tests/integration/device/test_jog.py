@@ -177,6 +177,27 @@ def test_a_jog_line_grbl_refused_does_not_shift_the_next_jogs_clamp(make_sim, ma
     assert sim.position[0] == pytest.approx(-10.0, abs=0.02), "stopped at the edge, not beyond it"
 
 
+def test_a_step_jog_right_after_releasing_a_hold_to_run_jog_is_clamped_from_where_it_stopped(
+    make_sim, make_controller, wait_until
+) -> None:
+    # A released jog stops short of the increments GRBL had already planned: until it has
+    # stopped, that planned end is not where the next jog starts. Backing off to the far edge
+    # at once must end at the edge, not beyond it by what the cancel cut off.
+    sim = make_sim(time_factor=1.0)
+    controller = make_controller(sim)
+    controller.set_allowed_box(Box(x_min=-1.0, x_max=50.0, y_min=-10.0, y_max=10.0))
+    controller.jog_start(1.0, 0.0, 300.0)
+    deadline = time.monotonic() + 10.0
+    while sim.position[0] < 3.0:  # the button is held: keep-alives
+        assert time.monotonic() < deadline, "never moved"
+        controller.jog_continue()
+        time.sleep(0.05)
+    controller.jog_release()
+    controller.jog_step(-100.0, 0.0, 300.0)  # waits for the stop, then starts from there
+    wait_until(lambda: controller.snapshot().state is ControllerState.IDLE and still_for(sim, 0.3), 20.0)
+    assert sim.position[0] == pytest.approx(-1.0, abs=0.02), "stopped at the edge, not beyond it"
+
+
 def still_for(sim, seconds: float) -> bool:
     before = sim.position
     time.sleep(seconds)
