@@ -13,7 +13,7 @@ only this):
     snapshot() -> ControllerSnapshot       consistent copy of the state; `.as_dict()` JSON-able
     wait_connected(timeout) -> bool ; wait_for_program(timeout) -> ProgramFinished | None
     run_program(lines, line_numbers=None, trace=None, label="", *, send_and_wait=False,
-                start=(0.0, 0.0))
+                start=(0.0, 0.0), max_feed_override=100)
     hold(reason=None) ; resume() ; stop() ; emergency_stop()
     wait_stopped(timeout) -> bool          until a stop under way has reset the machine
     unlock() ; set_work_zero() ; confirm_position() ; go_to_zero(feed) ; feed_override(percent)
@@ -47,7 +47,8 @@ Safety rules this module owns (see ../shared/GRBL.md for the sender bugs they pr
   allowed-box check of go to zero) is judged from a status report requested by the command,
   never from the last one, which may predate the end of the previous move. Go to zero is a
   straight G1, allowed only from inside the allowed box (convex, holds the zero) and capped to
-  the jog feed. Every run first resets the feed override to 100 % (0x90).
+  the jog feed. Every run first resets the feed override to 100 % (0x90), and the override
+  goes above 100 % only within the headroom the caller proved (`max_feed_override`).
 - After `error:N` mid-stream the clean stop runs by itself, whatever the last report said:
   `!`, Hold:0, 0x18 — nothing GRBL buffered behind the failed line ever runs, and `resume`
   is refused meanwhile ("only stop is possible").
@@ -266,6 +267,7 @@ class _ContinuousJog:
 @dataclass(slots=True)
 class _Run:
     stream: ProgramStream
+    max_feed_override: int = 100  # the feed headroom the program's proof allows, %
     started: float | None = None  # monotonic time of the first byte
     finished: bool = False
 
@@ -567,6 +569,7 @@ class Controller:
         *,
         send_and_wait: bool = False,
         start: tuple[float, float] = (0.0, 0.0),
+        max_feed_override: int = 100,
     ) -> None:
         """Stream a validated program (cleaned lines, e.g. `Toolpath.lines`). Returns at once;
         follow it with Progress / ProgramFinished events or `wait_for_program`.
@@ -574,7 +577,14 @@ class Controller:
         `start` is the point (work coordinates, mm) the program's limit proof started from:
         the workpiece zero for everything `motion.envelope.check` proves. A program is only
         streamed from there (within half a motor step): its first move, its G91 moves and its
-        I/J arcs all depend on where it starts (NotAtProgramStart otherwise)."""
+        I/J arcs all depend on where it starts (NotAtProgramStart otherwise).
+
+        `max_feed_override` (100-200 %): how far the feed override may raise this program's
+        feeds. Its proof checked the feeds as written, against the patient's and the
+        machine's feed caps; only the caller knows the headroom below those caps. Slowing
+        down (10-100 %) is always allowed."""
+        if not isinstance(max_feed_override, int) or not 100 <= max_feed_override <= 200:
+            raise InvalidState("max_feed_override must be a whole percentage from 100 to 200")
         stream = ProgramStream(
             list(lines), line_numbers, trace, send_and_wait=send_and_wait, label=label, preamble=True
         )
@@ -588,7 +598,7 @@ class Controller:
             self._require_at_start(start)
             self._require_inside_allowed_box("run a program")
             stream.check_fits(self._channel.rx_size)
-            self._start_run_locked(stream)
+            self._start_run_locked(stream, max_feed_override)
         self._dispatch_if_idle_thread()
 
     def go_to_zero(self, feed: float) -> None:
@@ -783,11 +793,19 @@ class Controller:
 
     def feed_override(self, percent: int) -> None:
         """Set GRBL's feed override (10-200 %) with realtime bytes: reset to 100 %, then
-        +-10 % and +-1 % steps."""
+        +-10 % and +-1 % steps. Above 100 % only up to the running program's
+        `max_feed_override` (100 % when nothing runs: the next run resets it anyway; jogs
+        ignore overrides in GRBL)."""
         if not isinstance(percent, int) or not 10 <= percent <= 200:
             raise InvalidState("the feed override must be a whole percentage from 10 to 200")
         with self._lock:
             self._require_connected()
+            run = self._run
+            ceiling = run.max_feed_override if run is not None and not run.finished else 100
+            if percent > ceiling:
+                raise InvalidState(
+                    f"the feed override can go up to {ceiling} % here: faster than that was not "
+                    "proven against the patient's and the machine's feed limits")
             data = bytearray(p.Realtime.FEED_OVR_RESET)
             delta = percent - 100
             tens, ones = divmod(abs(delta), 10)
@@ -1036,11 +1054,11 @@ class Controller:
             return self._poll_seq + 1
         return self._poll_seq
 
-    def _start_run_locked(self, stream: ProgramStream) -> None:
+    def _start_run_locked(self, stream: ProgramStream, max_feed_override: int = 100) -> None:
         # GRBL keeps a feed override from one run to the next (200 % in run 1 would make run 2
         # twice as fast as planned): every run starts at 100 % (0x90, a realtime byte).
         self._write_locked(p.Realtime.FEED_OVR_RESET)
-        self._run = _Run(stream)
+        self._run = _Run(stream, max_feed_override=max_feed_override)
         self._hold_reason = ""
         self._error_stop = False
         self._emit_locked(Progress(label=stream.label, lines_acked=0, lines_total=stream.lines_total, source_line=None))

@@ -13,7 +13,8 @@ out — so that it can later run as a separate machine agent next to the machine
     hold / resume / stop / emergency_stop / jog_step / jog_start / jog_continue / jog_release
                                                      (id, key, ...)
     go_to_zero(id, key, feed) ; feed_override(id, key, percent)
-    run_program(id, lines, ..., owner=, start=(0, 0)) ; set_patient_context(id, side=, allowed_box=)
+    run_program(id, lines, ..., owner=, start=(0, 0), max_feed_override=100)
+    set_patient_context(id, side=, allowed_box=)
     unlock / set_work_zero / confirm_position / acknowledge_settings (id, owner=)
     firmware_settings(id) -> dict ; set_side(id, side) ; holder(id) ; is_controller(id, key)
 
@@ -607,12 +608,13 @@ class MachineManager:
     def run_program(
         self, machine_id: int, lines: Sequence[str], line_numbers: Sequence[int] | None = None,
         trace: Sequence[Any] | None = None, label: str = "", *, owner: str,
-        start: tuple[float, float] = (0.0, 0.0),
+        start: tuple[float, float] = (0.0, 0.0), max_feed_override: int = 100,
     ) -> None:
         """Stream a validated program; the caller's login session must control the machine.
-        `start`: where its limit proof started (the workpiece zero); see Controller.run_program."""
+        `start`: where its limit proof started (the workpiece zero); `max_feed_override`: the
+        feed headroom its proof allows. See Controller.run_program."""
         self._for_owner(machine_id, owner, need_lease=True).run_program(
-            lines, line_numbers, trace, label, start=start)
+            lines, line_numbers, trace, label, start=start, max_feed_override=max_feed_override)
 
     def go_to_zero(self, machine_id: int, client_key: str, feed: float) -> None:
         self._controlled(machine_id, client_key).go_to_zero(feed)

@@ -207,7 +207,7 @@ def test_a_second_run_while_running_is_refused_and_bad_programs_too(make_sim, ma
 def test_feed_override_reaches_the_machine(make_sim, make_controller, wait_until) -> None:
     sim = make_sim(time_factor=2.0)
     controller = make_controller(sim)
-    controller.run_program(["G1X40F600", "G1X0"], label="override")
+    controller.run_program(["G1X40F600", "G1X0"], label="override", max_feed_override=150)
     controller.feed_override(50)
     wait_until(lambda: controller.snapshot().overrides is not None and controller.snapshot().overrides[0] == 50, 5.0)
     controller.feed_override(120)
@@ -216,6 +216,28 @@ def test_feed_override_reaches_the_machine(make_sim, make_controller, wait_until
 
     with pytest.raises(InvalidState):
         controller.feed_override(500)
+    with pytest.raises(InvalidState, match="up to 150 %"):
+        controller.feed_override(160)  # beyond the headroom this program was proven with
+    assert controller.snapshot().overrides[0] == 120, "a refused override changes nothing"
+    controller.stop()
+    assert controller.wait_for_program(10.0).outcome is Outcome.STOPPED
+
+
+def test_the_feed_override_raises_feeds_only_within_the_proven_headroom(make_sim, make_controller, wait_until) -> None:
+    # A program is proven with its feeds as written: by default nothing may run faster.
+    from opencpm.device.errors import InvalidState
+
+    sim = make_sim(time_factor=2.0)
+    controller = make_controller(sim)
+    with pytest.raises(InvalidState, match="up to 100 %"):
+        controller.feed_override(110)  # nothing runs
+    controller.run_program(["G1X40F600", "G1X0"], label="as prescribed")
+    with pytest.raises(InvalidState, match="up to 100 %"):
+        controller.feed_override(101)
+    controller.feed_override(70)  # slowing down is always allowed
+    wait_until(lambda: (controller.snapshot().overrides or (0,))[0] == 70, 5.0)
+    with pytest.raises(InvalidState):
+        controller.run_program(["G1X1F100"], max_feed_override=250)
     controller.stop()
     assert controller.wait_for_program(10.0).outcome is Outcome.STOPPED
 
@@ -311,7 +333,7 @@ def test_every_run_starts_at_100_percent_feed_override(make_sim, make_controller
     # D7: GRBL keeps a feed override across runs; a second run must not inherit 200 %.
     sim = make_sim(time_factor=5.0)
     controller = make_controller(sim)
-    controller.run_program(["G1Y10F200", "G1Y0"], label="run 1")
+    controller.run_program(["G1Y10F200", "G1Y0"], label="run 1", max_feed_override=200)
     controller.feed_override(200)
     wait_until(lambda: sim.call(lambda g: g.planner.feed_override) == 200, 5.0)
     assert controller.wait_for_program(20.0).outcome is Outcome.COMPLETED
