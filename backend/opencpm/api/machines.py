@@ -31,6 +31,7 @@ from opencpm.core.db import Database
 from opencpm.core.errors import AppError, Conflict, NotFound, ServiceUnavailable, ValidationFailed
 from opencpm.core.validation import MAX_DB_INT
 from opencpm.device.errors import DeviceError, NotConnected, ProgramRejected, TransportError
+from opencpm.device.events import AlarmEvent, Disconnected, Outcome, ProgramFinished
 from opencpm.device.manager import ControlLapsed, MachineManager, UnknownMachine
 from opencpm.device.manager import MachineUpdate as ManagerUpdate
 from opencpm.device.transport import list_ports
@@ -129,18 +130,32 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
     loop = asyncio.get_running_loop()
     manager.start(loop)
 
-    def record_lapse(update: ManagerUpdate) -> None:
-        # The reason a machine was held is part of the clinical record, not only a log line.
-        if isinstance(update.event, ControlLapsed):
-            lapse = update.event
+    def record_safety_events(update: ManagerUpdate) -> None:
+        # Why a machine was held or stopped is part of the clinical record, not only a log
+        # line: a lapsed control lease, an alarm, a lost link, a run that did not complete.
+        event = update.event
+        if isinstance(event, ControlLapsed):
             audit.record(
                 update.machine_id, MachineAction.CONTROL_LAPSED, Actor.SYSTEM,
-                {"holder": lapse.holder, "held": lapse.held, "state": lapse.state,
-                 "reason": lapse.reason, "silence_s": lapse.silence_s,
-                 "program": lapse.program},
+                {"holder": event.holder, "held": event.held, "state": event.state,
+                 "reason": event.reason, "silence_s": event.silence_s,
+                 "program": event.program},
+            )
+        elif isinstance(event, AlarmEvent):
+            audit.record(update.machine_id, MachineAction.ALARM, Actor.SYSTEM,
+                         {"code": event.code, "meaning": event.meaning})
+        elif isinstance(event, Disconnected):
+            audit.record(update.machine_id, MachineAction.LINK_LOST, Actor.SYSTEM,
+                         {"reason": event.reason})
+        elif isinstance(event, ProgramFinished) and event.outcome is not Outcome.COMPLETED:
+            audit.record(
+                update.machine_id, MachineAction.PROGRAM_INTERRUPTED, Actor.SYSTEM,
+                {"label": event.label, "outcome": event.outcome.value, "reason": event.reason,
+                 "lines_acked": event.lines_acked, "lines_total": event.lines_total,
+                 "alarm": event.alarm, "errors": [e.as_dict() for e in event.errors]},
             )
 
-    manager.listen(record_lapse)
+    manager.listen(record_safety_events)
     try:
         with database.unit_of_work() as db:
             configs = service.configs(db)

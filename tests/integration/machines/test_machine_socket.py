@@ -467,3 +467,57 @@ def test_emergency_stop_alarm_is_replayed_and_needs_unlock_and_rezero(
         actions = set(db.scalars(select(AuditEvent.action).where(
             AuditEvent.target_id == str(machine_id))).all())
     assert {"machine.emergency_stop", "machine.unlocked", "machine.zero_set"} <= actions
+    # The system's side of it is on record too: the alarm and the run it cut short (written
+    # off the event loop, so wait for them).
+    wait_until(lambda: {"machine.alarm", "machine.program_interrupted"} <= set(_system_records(server, machine_id)))
+    recorded = _system_records(server, machine_id)
+    assert recorded["machine.alarm"] == [{"code": 3, "meaning": alarm["meaning"]}]
+    (interrupted,) = recorded["machine.program_interrupted"]
+    assert interrupted["outcome"] == "emergency_stopped" and interrupted["reason"] == "emergency stop"
+    assert 0 < interrupted["lines_acked"] <= interrupted["lines_total"]
+
+
+def _system_records(server: LiveServer, machine_id: int) -> dict[str, list[dict[str, Any]]]:
+    """The details of the audit rows the system wrote about a machine, by action."""
+    with server.app.state.database.unit_of_work() as db:
+        rows = db.execute(select(AuditEvent.action, AuditEvent.detail).where(
+            AuditEvent.target_type == "machine", AuditEvent.target_id == str(machine_id),
+            AuditEvent.actor_username == "system").order_by(AuditEvent.id)).all()
+    records: dict[str, list[dict[str, Any]]] = {}
+    for action, detail in rows:
+        records.setdefault(action, []).append(detail)
+    return records
+
+
+def test_a_lost_link_holds_and_is_recorded(
+    staff: Callable[..., Staff], server: LiveServer
+) -> None:
+    from opencpm.device.simulator import start_pty_simulator
+
+    sim = start_pty_simulator(None, time_factor=10.0, preset="ankle")  # a USB board, unplugged below
+    try:
+        admin = staff(Role.ADMIN)
+        created = admin.http.post("/api/machines", json={
+            "name": "Unplugged ankle", "kind": "ankle", "port_url": sim.port})
+        assert created.status_code == 201, created.text
+        machine_id = created.json()["id"]
+        assert server.manager.wait_connected(machine_id, 10.0)
+        sock = admin.socket(machine_id, client="a")
+        sock.recv()
+        _take_control(sock)
+        sock.start_heartbeats()
+        _start_run(server, machine_id, admin.owner)
+        sock.wait_for("status", lambda m: m["state"] == "running" and m["position"]["y"] > 1.0)
+
+        sim.faults.drop_connection()  # the cable is pulled
+        sock.wait_for("disconnected", timeout=5.0)
+        finished = [m for m in sock.received if m["type"] == "program_finished"]
+        assert [m["outcome"] for m in finished] == ["disconnected"]
+        wait_until(lambda: "machine.link_lost" in _system_records(server, machine_id))
+        recorded = _system_records(server, machine_id)
+        assert recorded["machine.link_lost"][0]["reason"]
+        wait_until(lambda: "machine.program_interrupted" in _system_records(server, machine_id))
+        (interrupted,) = _system_records(server, machine_id)["machine.program_interrupted"]
+        assert interrupted["outcome"] == "disconnected" and interrupted["label"] == "test program"
+    finally:
+        sim.stop()

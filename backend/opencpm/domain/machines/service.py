@@ -44,6 +44,10 @@ class MachineAction:
     RESUME = "machine.resume"
     STOP = "machine.stop"
     EMERGENCY_STOP = "machine.emergency_stop"
+    # Recorded by the system, from the machine's own events:
+    ALARM = "machine.alarm"
+    LINK_LOST = "machine.link_lost"
+    PROGRAM_INTERRUPTED = "machine.program_interrupted"  # any end but "completed"
 
 
 def list_machines(db: Session, *, include_disabled: bool = True) -> list[Machine]:
