@@ -4,11 +4,6 @@ from __future__ import annotations
 
 import os
 import re
-import signal
-import socket
-import subprocess
-import sys
-import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -17,6 +12,8 @@ import pytest
 
 from opencpm.cli import main
 from opencpm.core.db import current_revision
+
+from serve_support import running_server
 
 CHEAP_HASHING = {
     "OPENCPM_ARGON2_TIME_COST": "1",
@@ -178,45 +175,11 @@ def test_bootstrap_reports_promoting_an_existing_account(
     assert re.search(r"Password: \S{16,}", out)
 
 
-def _free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return int(sock.getsockname()[1])
-
-
 @pytest.fixture
 def served(cli_env: dict[str, str], tmp_path: Path) -> Iterator[tuple[str, str]]:
     """`opencpm serve` in a child process; yields (base URL, everything it printed so far)."""
-    port = _free_port()
-    log = tmp_path / "serve.log"
-    with log.open("w") as out:
-        process = subprocess.Popen(
-            [sys.executable, "-m", "opencpm.cli", "serve", "--port", str(port)],
-            stdout=out, stderr=subprocess.STDOUT, env={**os.environ, **cli_env},
-            cwd=tmp_path,
-        )
-    base = f"http://127.0.0.1:{port}"
-    try:
-        deadline = time.monotonic() + 30
-        while True:
-            assert process.poll() is None, log.read_text()
-            try:
-                if httpx.get(f"{base}/api/health", timeout=1).status_code == 200:
-                    break
-            except httpx.TransportError:
-                pass
-            assert time.monotonic() < deadline, log.read_text()
-            time.sleep(0.1)
+    with running_server({**os.environ, **cli_env}, tmp_path) as (_process, base, log):
         yield base, log.read_text()
-    finally:
-        # SIGTERM, not SIGINT: a background job of a non-interactive shell (CI) inherits SIGINT
-        # ignored; uvicorn shuts down gracefully on either.
-        process.send_signal(signal.SIGTERM)
-        try:
-            process.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            process.kill()
-            process.wait()
 
 
 def test_serve_migrates_creates_an_admin_and_serves_docs(served: tuple[str, str]) -> None:

@@ -11,9 +11,7 @@ from __future__ import annotations
 
 import os
 import signal
-import socket
 import subprocess
-import sys
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -26,20 +24,10 @@ from websockets.sync.client import connect
 from opencpm.device.simulator import start_pty_simulator
 
 from machines_support import Socket
+from serve_support import running_server
 
 ADMIN_PASSWORD = "a-long-admin-password"
 JOG_MM = -60.0  # 12 s at the 300 mm/min jog feed cap: far longer than any stop may take
-
-
-def _free_port() -> int:
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        return int(probe.getsockname()[1])
-
-
-def _with_default_sigint() -> None:
-    # A background job of a non-interactive shell (CI) inherits SIGINT ignored.
-    signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
 @pytest.fixture
@@ -52,7 +40,6 @@ def sim() -> Iterator[Any]:
 @pytest.fixture
 def serve(sim: Any, tmp_path: Path) -> Iterator[tuple[subprocess.Popen[bytes], str, Path]]:
     """(process, base URL, log file) of `opencpm serve` with the simulator as its one machine."""
-    port = _free_port()
     env = {name: value for name, value in os.environ.items() if not name.startswith("OPENCPM_")}
     env.update({
         "OPENCPM_DATABASE_URL": f"sqlite:///{tmp_path / 'opencpm.sqlite3'}",
@@ -62,30 +49,8 @@ def serve(sim: Any, tmp_path: Path) -> Iterator[tuple[subprocess.Popen[bytes], s
         "OPENCPM_ARGON2_TIME_COST": "1", "OPENCPM_ARGON2_MEMORY_COST_KIB": "64",
         "OPENCPM_ARGON2_PARALLELISM": "1",
     })
-    log = tmp_path / "serve.log"
-    with log.open("w") as out:
-        process = subprocess.Popen(
-            [sys.executable, "-m", "opencpm.cli", "serve", "--port", str(port)],
-            stdout=out, stderr=subprocess.STDOUT, env=env, cwd=tmp_path,
-            preexec_fn=_with_default_sigint,
-        )
-    base = f"http://127.0.0.1:{port}"
-    try:
-        deadline = time.monotonic() + 30
-        while True:
-            assert process.poll() is None, log.read_text()
-            try:
-                if httpx.get(f"{base}/api/health", timeout=1).status_code == 200:
-                    break
-            except httpx.TransportError:
-                pass
-            assert time.monotonic() < deadline, log.read_text()
-            time.sleep(0.1)
-        yield process, base, log
-    finally:
-        if process.poll() is None:
-            process.kill()
-            process.wait()
+    with running_server(env, tmp_path) as served:
+        yield served
 
 
 def _start_a_long_jog(base: str) -> Socket:
