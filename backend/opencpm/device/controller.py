@@ -590,8 +590,6 @@ class Controller:
         )
         if stream.lines_total == 0:
             raise ProgramRejected("the program has no lines to send")
-        with self._lock:
-            self._require_ready_to_move("run a program")
         self._require_fresh_position("run a program")
         with self._lock:
             self._require_ready_to_move("run a program")
@@ -609,8 +607,6 @@ class Controller:
         straight line stays inside it. From outside, jog back in first (jogs toward the box
         are allowed)."""
         feed = _positive_feed(feed, self.jog_feed_cap)
-        with self._lock:
-            self._require_ready_to_move("go to zero")
         self._require_fresh_position("go to zero")
         with self._lock:
             self._require_ready_to_move("go to zero")
@@ -1005,7 +1001,11 @@ class Controller:
         """Motion that is judged by where the machine is (a run from its proven start, go to
         zero from inside the box) is judged from a report requested now: the last one may
         predate the end of the previous move. A run that ended at X5 can leave a report that
-        still says X0, and a program proven from X0 would then be streamed from X5."""
+        still says X0 (and "Run"), and a program proven from X0 would then be streamed from X5.
+        Without a link there is nothing to ask: the caller's own checks refuse then."""
+        with self._lock:
+            if not self._connected:
+                return
         if not self._waits_allowed():
             raise InvalidState(f"cannot {what} from an event callback: the position must be "
                                "confirmed by a fresh status report first")
@@ -1117,13 +1117,13 @@ class Controller:
             with self._lock:
                 # A cancelled jog stops short of its planned end: wait until it has stopped
                 # (a fraction of a second) to know where the next one starts.
+                if not self._connected or (self._run is not None and not self._run.finished):
+                    return  # refused by the caller's own checks
                 stopping = self._jog_cancel_pending or self._jog_cancelled
                 if not stopping:
-                    if self._state is not S.IDLE or self._jog_base_is_planned_locked():
-                        return  # refused by the caller's own checks, or based on the planned end
+                    if self._jog_base_is_planned_locked():
+                        return  # based on the planned end of the jog under way
                     break
-                if not self._connected:
-                    return
             if not self._waits_allowed() or time.monotonic() >= deadline:
                 raise InvalidState("the previous jog is still stopping: try again in a moment")
             time.sleep(0.005)

@@ -158,6 +158,22 @@ def test_a_jog_right_after_a_run_is_clamped_from_where_the_machine_really_is(
     assert sim.position[0] == pytest.approx(20.0, abs=0.02), "stopped at the edge, not beyond it"
 
 
+def test_commands_right_after_a_run_are_judged_from_a_fresh_report(make_sim, make_controller, wait_until) -> None:
+    # The last report before the run's end often still says Run: a jog, a run or go to zero
+    # asked for at once must not be refused as "the machine is running".
+    sim = make_sim(time_factor=2.0)  # moves long enough for reports to land mid-move
+    controller = make_controller(sim)
+    for _ in range(3):
+        controller.run_program(["G1X5F600", "G1X0"], label="there and back")
+        assert controller.wait_for_program(10.0).outcome is Outcome.COMPLETED
+        controller.run_program(["G1X2F600", "G1X0"], label="at once")
+        assert controller.wait_for_program(10.0).outcome is Outcome.COMPLETED
+        controller.jog_step(1.0, 0.0, 300.0)
+        wait_until(lambda: controller.snapshot().state is ControllerState.IDLE and still_for(sim, 0.2), 10.0)
+        controller.go_to_zero(300.0)
+        assert controller.wait_for_program(10.0).outcome is Outcome.COMPLETED
+
+
 def test_a_jog_line_grbl_refused_does_not_shift_the_next_jogs_clamp(make_sim, make_controller, wait_until) -> None:
     # A refused jog line moved nothing: the next jog's base is where the machine is, not the
     # refused line's target (else a jog to the far edge would overshoot it by that much).
