@@ -620,6 +620,15 @@ class Controller:
         """Feed hold: decelerate and keep the position. While jogging: cancel the jog."""
         with self._lock:
             self._require_connected()
+            # With no run or jog of ours, a report saying Run is one from before the last run
+            # ended: a `!` sent to an idle GRBL would suspend it in Hold:0 until someone stops
+            # it. Ask first (where waiting is possible; elsewhere holding is the safe side).
+            stale_run = (self._grbl_state == "Run" and not self._jog_active_locked()
+                         and (self._run is None or self._run.finished))
+        if stale_run and self._waits_allowed():
+            self._wait_fresh_status(FRESH_STATUS_WAIT_S)
+        with self._lock:
+            self._require_connected()
             moving = self._motion_active_locked()
             if self._state not in (S.RUNNING, S.JOGGING, S.HOLDING) and not moving:
                 raise InvalidState(f"nothing to hold: the machine is {self._state.value}")

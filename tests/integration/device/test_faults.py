@@ -145,6 +145,20 @@ def test_closing_during_a_run_leaves_the_machine_stopped_cleanly(make_sim, make_
     assert 2.0 < sim.position[0] <= 30.0 and still(sim, 0.5)
 
 
+def test_a_hold_just_after_a_run_ended_does_not_suspend_an_idle_machine(make_sim, make_controller) -> None:
+    # The last report may still say Run after the run has ended: `!` to an idle GRBL would
+    # leave it in Hold:0, refusing the next run until someone stops it.
+    sim = make_sim(time_factor=2.0)  # moves long enough for reports to land mid-move
+    controller = make_controller(sim)
+    for _ in range(3):
+        controller.run_program(["G1X5F600", "G1X0"], label="there and back")
+        assert controller.wait_for_program(10.0).outcome is Outcome.COMPLETED
+        with pytest.raises(InvalidState, match="nothing to hold"):
+            controller.hold("operator hold")
+        time.sleep(0.2)
+        assert sim.state == "Idle"
+
+
 def test_hold_and_resume(make_sim, make_controller, wait_until) -> None:
     sim = make_sim(time_factor=5.0)
     controller = make_controller(sim)
