@@ -766,6 +766,8 @@ class Controller:
     def set_work_zero(self) -> None:
         """Make the current position the workpiece zero (`G10 L20 P1 X0 Y0`, sent alone and
         acknowledged). This is the operator's re-zero: the position is trusted again."""
+        if self._waits_allowed():
+            self._wait_fresh_status(FRESH_STATUS_WAIT_S)  # not refused on a report from mid-move
         with self._lock:
             self._require_connected()
             if self._state is not S.IDLE:

@@ -159,8 +159,8 @@ def test_a_jog_right_after_a_run_is_clamped_from_where_the_machine_really_is(
 
 
 def test_commands_right_after_a_run_are_judged_from_a_fresh_report(make_sim, make_controller, wait_until) -> None:
-    # The last report before the run's end often still says Run: a jog, a run or go to zero
-    # asked for at once must not be refused as "the machine is running".
+    # The last report before the run's end often still says Run: a jog, a run, go to zero or
+    # a re-zero asked for at once must not be refused as "the machine is running".
     sim = make_sim(time_factor=2.0)  # moves long enough for reports to land mid-move
     controller = make_controller(sim)
     for _ in range(3):
@@ -172,6 +172,7 @@ def test_commands_right_after_a_run_are_judged_from_a_fresh_report(make_sim, mak
         wait_until(lambda: controller.snapshot().state is ControllerState.IDLE and still_for(sim, 0.2), 10.0)
         controller.go_to_zero(300.0)
         assert controller.wait_for_program(10.0).outcome is Outcome.COMPLETED
+        controller.set_work_zero()  # at once too (the machine is at the zero already)
 
 
 def test_a_jog_line_grbl_refused_does_not_shift_the_next_jogs_clamp(make_sim, make_controller, wait_until) -> None:
