@@ -132,22 +132,56 @@ class _Connection:
     # -- incoming ------------------------------------------------------------------------------
 
     async def receive_commands(self) -> None:
-        while True:
-            frame = await self.websocket.receive()
-            if frame["type"] == "websocket.disconnect":
-                return
-            raw = frame.get("text")
-            if raw is None and frame.get("bytes") is not None:
-                try:
-                    raw = frame["bytes"].decode("utf-8")
-                except UnicodeDecodeError:
-                    await self.send(_error("invalid_json", "binary frames must be UTF-8 JSON"))
-                    continue
-            reply = await self.handle(raw or "")
-            if reply is not None:
-                await self.send(reply)
+        """Read messages and route them to three lanes, so that nothing safety-related waits
+        behind a command that takes a while (a jog waits for the previous one to stop, a
+        command for a fresh status report):
+        - heartbeats and jog keep-alives are handled at once, in the reading loop;
+        - hold, stop and emergency stop each run at once, in their own task;
+        - everything else runs in arrival order, one at a time (a jog release after its jog
+          start, a take-over before the jog that follows it)."""
+        ordered: asyncio.Queue[m.ClientMessage] = asyncio.Queue()
+        worker = asyncio.create_task(self._run_in_order(ordered))
+        urgent: set[asyncio.Task[None]] = set()
+        try:
+            while True:
+                frame = await self.websocket.receive()
+                if frame["type"] == "websocket.disconnect":
+                    return
+                raw = frame.get("text")
+                if raw is None and frame.get("bytes") is not None:
+                    try:
+                        raw = frame["bytes"].decode("utf-8")
+                    except UnicodeDecodeError:
+                        await self.send(_error("invalid_json", "binary frames must be UTF-8 JSON"))
+                        continue
+                parsed = self.parse(raw or "")
+                if isinstance(parsed, dict):  # an error reply
+                    await self.send(parsed)
+                elif isinstance(parsed, (m.Heartbeat, m.JogContinue)):
+                    await self._reply(parsed)
+                elif isinstance(parsed, (m.Hold, m.Stop, m.EmergencyStop)):
+                    task = asyncio.create_task(self._reply(parsed))
+                    urgent.add(task)
+                    task.add_done_callback(urgent.discard)
+                else:
+                    ordered.put_nowait(parsed)
+        finally:
+            worker.cancel()
+            for task in (worker, *urgent):
+                with contextlib.suppress(BaseException):
+                    await task
 
-    async def handle(self, raw: str) -> dict[str, Any] | None:
+    async def _run_in_order(self, ordered: asyncio.Queue[m.ClientMessage]) -> None:
+        while True:
+            await self._reply(await ordered.get())
+
+    async def _reply(self, message: m.ClientMessage) -> None:
+        reply = await self.execute(message)
+        if reply is not None:
+            await self.send(reply)
+
+    def parse(self, raw: str) -> m.ClientMessage | dict[str, Any]:
+        """The validated message, or the error reply saying what is wrong with it."""
         if len(raw.encode("utf-8", errors="replace")) > m.MAX_MESSAGE_BYTES:
             return _error("message_too_large", f"messages are limited to {m.MAX_MESSAGE_BYTES} bytes")
         try:
@@ -157,7 +191,7 @@ class _Connection:
         if not isinstance(data, dict):
             return _error("invalid_message", "a message is a JSON object with a \"type\"")
         try:
-            message = m.client_message.validate_python(data)
+            return m.client_message.validate_python(data)
         except ValidationError as exc:
             kinds = {e["type"] for e in exc.errors()}
             if kinds & {"union_tag_invalid", "union_tag_not_found"}:
@@ -165,6 +199,8 @@ class _Connection:
                               f"\"type\" must be one of: {', '.join(m.MESSAGE_TYPES)}",
                               raw=data)
             return _error("invalid_message", validation_details(exc.errors()), raw=data)
+
+    async def execute(self, message: m.ClientMessage) -> dict[str, Any] | None:
         try:
             return await self.dispatch(message)
         except DeviceError as error:

@@ -521,3 +521,45 @@ def test_a_lost_link_holds_and_is_recorded(
         assert interrupted["outcome"] == "disconnected" and interrupted["label"] == "test program"
     finally:
         sim.stop()
+
+
+def test_a_slow_command_holds_up_neither_heartbeats_nor_a_hold(
+    staff: Callable[..., Staff], server: LiveServer
+) -> None:
+    from opencpm.device.simulator import start_pty_simulator
+
+    sim = start_pty_simulator(None, time_factor=10.0, preset="ankle")
+    try:
+        admin = staff(Role.ADMIN)
+        created = admin.http.post("/api/machines", json={
+            "name": "Mute ankle", "kind": "ankle", "port_url": sim.port})
+        assert created.status_code == 201, created.text
+        machine_id = created.json()["id"]
+        assert server.manager.wait_connected(machine_id, 10.0)
+        sock = admin.socket(machine_id, client="a")
+        sock.recv()
+        _take_control(sock)
+        sock.start_heartbeats()
+
+        # The board stops answering: a jog now waits (1 s) for a status report that never
+        # comes. Meanwhile the heartbeats must keep the lease and a hold must be answered.
+        sim.faults.stop_answering()
+        sock.send({"type": "jog_step", "dx": 5, "dy": 0, "feed": 300, "id": "jog"})
+        sock.send({"type": "hold", "id": "hold"})
+        answered: list[str] = []
+        deadline = time.monotonic() + 5.0
+        while len(answered) < 2:
+            assert time.monotonic() < deadline, answered
+            message = sock.recv(timeout=5.0)
+            if message["type"] in ("ack", "error") and message.get("id") in ("jog", "hold"):
+                answered.append(message["id"])
+                if message["id"] == "jog":
+                    assert message["error"] == "position_untrusted", message
+        assert answered == ["hold", "jog"], "the hold waited behind the jog"
+        view = server.manager.view(machine_id)
+        assert view["last_lapse"] is None, "heartbeats were held up behind the jog"
+        assert view["control"]["username"] == admin.username
+        sim.faults.resume_answering()
+    finally:
+        sim.stop()
+

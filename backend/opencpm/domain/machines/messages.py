@@ -19,6 +19,11 @@ a lost `jog_release` never leaves the machine jogging. Heartbeats keep the contr
 the jog. `jog_continue` gets no reply while the jog is alive (hot path, like `heartbeat`), and
 an `error` (`invalid_state`) once it was released or has expired: stop sending then.
 
+Order. Commands are carried out in the order they arrive, except that `heartbeat` and
+`jog_continue` are handled at once and `hold`, `stop` and `emergency_stop` start at once, even
+while an earlier command is still being carried out (a jog may first wait for the previous
+one to stop): match replies to requests by their `id`.
+
 Server -> client: `snapshot` on join (the full state, replayed), then every machine event
 (`status` with `position` mm and `angles` deg at the polling rate, `state_changed`, `progress`,
 `alarm`, `error`, `message`, `program_finished`, `control`, `control_lapsed`, ...), and for each
