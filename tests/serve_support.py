@@ -1,5 +1,6 @@
-"""`opencpm serve` in a child process, for the tests that need the real command (importable
-from any test module: this folder is on the path through tests/conftest.py)."""
+"""`opencpm` commands in child processes, for the tests that need the real command: the
+server (`running_server`) and the SIGINT a terminal user's Ctrl-C meets (`with_default_sigint`).
+Importable from any test module: this folder is on the path through tests/conftest.py."""
 
 from __future__ import annotations
 
@@ -21,7 +22,7 @@ def free_port() -> int:
         return int(probe.getsockname()[1])
 
 
-def _with_default_sigint() -> None:
+def with_default_sigint() -> None:
     # A background job of a non-interactive shell (CI) inherits SIGINT ignored; give the
     # server what a terminal user's Ctrl-C meets.
     signal.signal(signal.SIGINT, signal.SIG_DFL)
@@ -38,7 +39,7 @@ def running_server(env: Mapping[str, str], cwd: Path) -> Iterator[tuple[subproce
         process = subprocess.Popen(
             [sys.executable, "-m", "opencpm.cli", "serve", "--port", str(port)],
             stdout=out, stderr=subprocess.STDOUT, env=dict(env), cwd=cwd,
-            preexec_fn=_with_default_sigint,
+            preexec_fn=with_default_sigint,
         )
     base = f"http://127.0.0.1:{port}"
     try:

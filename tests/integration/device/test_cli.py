@@ -12,6 +12,8 @@ from pathlib import Path
 
 import pytest
 
+from serve_support import with_default_sigint
+
 OPENCPM = [sys.executable, "-m", "opencpm.cli"]
 
 PROGRAM = """\
@@ -100,12 +102,6 @@ def test_unreachable_port_exit_code(tmp_path: Path) -> None:
     assert result["outcome"] == "not_connected"
 
 
-def _with_default_sigint() -> None:
-    # A child of a non-interactive shell's background job inherits SIGINT ignored (and Python
-    # then installs no KeyboardInterrupt handler); restore what a terminal user has.
-    signal.signal(signal.SIGINT, signal.SIG_DFL)
-
-
 @pytest.mark.parametrize("stop_signal", [signal.SIGINT, signal.SIGTERM], ids=["ctrl-c", "sigterm"])
 def test_opencpm_simulate_serves_a_link_an_external_sender_can_use(
     tmp_path: Path, stop_signal: signal.Signals
@@ -113,7 +109,7 @@ def test_opencpm_simulate_serves_a_link_an_external_sender_can_use(
     link = tmp_path / "ttyGRBL"
     server = subprocess.Popen([*OPENCPM, "simulate", "--link", str(link), "--time-factor", "20"],
                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                              preexec_fn=_with_default_sigint)
+                              preexec_fn=with_default_sigint)
     try:
         deadline = time.monotonic() + 15
         while not os.path.exists(link):
@@ -177,7 +173,7 @@ def test_interrupting_a_run_stops_the_machine_cleanly(
     program.write_text("G21 G90\nG1 X100 F300\n")  # 20 s of motion
     run = subprocess.Popen([*OPENCPM, "program", "run", str(program), "--port", sim.port],
                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                           preexec_fn=_with_default_sigint)
+                           preexec_fn=with_default_sigint)
     try:
         assert sim.wait_for(lambda s: s.machine_position[0] > 1.0, timeout=15.0), "never moved"
         for stop_signal in stop_signals:  # repeated ones must not cut the clean stop short

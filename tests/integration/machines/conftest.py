@@ -11,6 +11,8 @@ and drive the real GRBL simulator over a real pseudo-terminal (`sim://ankle?time
   `.owner` is the login session id (the lease's owner for REST-style commands).
 - `sim_machine(time_factor=20.0)` -> id of a machine created by an admin through the API on a
   simulator URL, connected.
+- `pty_machine(name)` -> (simulator handle, machine id): the same on a simulator the test holds,
+  behind its own pty like a USB board, for the tests that inject faults (`handle.faults`).
 - `Socket`: `recv(timeout)`, `send(dict)`, `raw(text)`, `wait_for(type, predicate, timeout)`,
   `command(dict)` (sends with an id, returns the matching ack/error), and `start_heartbeats()`
   / `stop_heartbeats()` (a thread sending `heartbeat` every 250 ms, like the browser).
@@ -111,3 +113,26 @@ def sim_machine(staff: Callable[..., Staff], server: LiveServer) -> Callable[...
         return machine_id
 
     return create
+
+
+@pytest.fixture
+def pty_machine(staff: Callable[..., Staff], server: LiveServer) -> Iterator[Callable[[str], tuple[Any, int]]]:
+    from opencpm.device.simulator import start_pty_simulator
+
+    admin = staff(Role.ADMIN)
+    handles: list[Any] = []
+
+    def create(name: str) -> tuple[Any, int]:
+        handle = start_pty_simulator(None, time_factor=10.0, preset="ankle")
+        handles.append(handle)
+        response = admin.http.post("/api/machines", json={
+            "name": name, "kind": "ankle", "port_url": handle.port})
+        assert response.status_code == 201, response.text
+        machine_id: int = response.json()["id"]
+        assert server.manager.wait_connected(machine_id, 10.0), server.manager.view(machine_id)
+        return handle, machine_id
+
+    yield create
+    for handle in handles:
+        handle.stop()
+

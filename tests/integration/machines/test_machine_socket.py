@@ -490,76 +490,56 @@ def _system_records(server: LiveServer, machine_id: int) -> dict[str, list[dict[
 
 
 def test_a_lost_link_holds_and_is_recorded(
-    staff: Callable[..., Staff], server: LiveServer
+    staff: Callable[..., Staff], server: LiveServer, pty_machine: Callable[[str], tuple[Any, int]]
 ) -> None:
-    from opencpm.device.simulator import start_pty_simulator
+    sim, machine_id = pty_machine("Unplugged ankle")  # a USB board, unplugged below
+    admin = staff(Role.ADMIN)
+    sock = admin.socket(machine_id, client="a")
+    sock.recv()
+    _take_control(sock)
+    sock.start_heartbeats()
+    _start_run(server, machine_id, admin.owner)
+    sock.wait_for("status", lambda m: m["state"] == "running" and m["position"]["y"] > 1.0)
 
-    sim = start_pty_simulator(None, time_factor=10.0, preset="ankle")  # a USB board, unplugged below
-    try:
-        admin = staff(Role.ADMIN)
-        created = admin.http.post("/api/machines", json={
-            "name": "Unplugged ankle", "kind": "ankle", "port_url": sim.port})
-        assert created.status_code == 201, created.text
-        machine_id = created.json()["id"]
-        assert server.manager.wait_connected(machine_id, 10.0)
-        sock = admin.socket(machine_id, client="a")
-        sock.recv()
-        _take_control(sock)
-        sock.start_heartbeats()
-        _start_run(server, machine_id, admin.owner)
-        sock.wait_for("status", lambda m: m["state"] == "running" and m["position"]["y"] > 1.0)
-
-        sim.faults.drop_connection()  # the cable is pulled
-        sock.wait_for("disconnected", timeout=5.0)
-        finished = [m for m in sock.received if m["type"] == "program_finished"]
-        assert [m["outcome"] for m in finished] == ["disconnected"]
-        wait_until(lambda: "machine.link_lost" in _system_records(server, machine_id))
-        recorded = _system_records(server, machine_id)
-        assert recorded["machine.link_lost"][0]["reason"]
-        wait_until(lambda: "machine.program_interrupted" in _system_records(server, machine_id))
-        (interrupted,) = _system_records(server, machine_id)["machine.program_interrupted"]
-        assert interrupted["outcome"] == "disconnected" and interrupted["label"] == "test program"
-    finally:
-        sim.stop()
+    sim.faults.drop_connection()  # the cable is pulled
+    sock.wait_for("disconnected", timeout=5.0)
+    finished = [m for m in sock.received if m["type"] == "program_finished"]
+    assert [m["outcome"] for m in finished] == ["disconnected"]
+    wait_until(lambda: "machine.link_lost" in _system_records(server, machine_id))
+    recorded = _system_records(server, machine_id)
+    assert recorded["machine.link_lost"][0]["reason"]
+    wait_until(lambda: "machine.program_interrupted" in _system_records(server, machine_id))
+    (interrupted,) = _system_records(server, machine_id)["machine.program_interrupted"]
+    assert interrupted["outcome"] == "disconnected" and interrupted["label"] == "test program"
 
 
 def test_a_slow_command_holds_up_neither_heartbeats_nor_a_hold(
-    staff: Callable[..., Staff], server: LiveServer
+    staff: Callable[..., Staff], server: LiveServer, pty_machine: Callable[[str], tuple[Any, int]]
 ) -> None:
-    from opencpm.device.simulator import start_pty_simulator
+    sim, machine_id = pty_machine("Mute ankle")
+    admin = staff(Role.ADMIN)
+    sock = admin.socket(machine_id, client="a")
+    sock.recv()
+    _take_control(sock)
+    sock.start_heartbeats()
 
-    sim = start_pty_simulator(None, time_factor=10.0, preset="ankle")
-    try:
-        admin = staff(Role.ADMIN)
-        created = admin.http.post("/api/machines", json={
-            "name": "Mute ankle", "kind": "ankle", "port_url": sim.port})
-        assert created.status_code == 201, created.text
-        machine_id = created.json()["id"]
-        assert server.manager.wait_connected(machine_id, 10.0)
-        sock = admin.socket(machine_id, client="a")
-        sock.recv()
-        _take_control(sock)
-        sock.start_heartbeats()
-
-        # The board stops answering: a jog now waits (1 s) for a status report that never
-        # comes. Meanwhile the heartbeats must keep the lease and a hold must be answered.
-        sim.faults.stop_answering()
-        sock.send({"type": "jog_step", "dx": 5, "dy": 0, "feed": 300, "id": "jog"})
-        sock.send({"type": "hold", "id": "hold"})
-        answered: list[str] = []
-        deadline = time.monotonic() + 5.0
-        while len(answered) < 2:
-            assert time.monotonic() < deadline, answered
-            message = sock.recv(timeout=5.0)
-            if message["type"] in ("ack", "error") and message.get("id") in ("jog", "hold"):
-                answered.append(message["id"])
-                if message["id"] == "jog":
-                    assert message["error"] == "position_untrusted", message
-        assert answered == ["hold", "jog"], "the hold waited behind the jog"
-        view = server.manager.view(machine_id)
-        assert view["last_lapse"] is None, "heartbeats were held up behind the jog"
-        assert view["control"]["username"] == admin.username
-        sim.faults.resume_answering()
-    finally:
-        sim.stop()
+    # The board stops answering: a jog now waits (1 s) for a status report that never
+    # comes. Meanwhile the heartbeats must keep the lease and a hold must be answered.
+    sim.faults.stop_answering()
+    sock.send({"type": "jog_step", "dx": 5, "dy": 0, "feed": 300, "id": "jog"})
+    sock.send({"type": "hold", "id": "hold"})
+    answered: list[str] = []
+    deadline = time.monotonic() + 5.0
+    while len(answered) < 2:
+        assert time.monotonic() < deadline, answered
+        message = sock.recv(timeout=5.0)
+        if message["type"] in ("ack", "error") and message.get("id") in ("jog", "hold"):
+            answered.append(message["id"])
+            if message["id"] == "jog":
+                assert message["error"] == "position_untrusted", message
+    assert answered == ["hold", "jog"], "the hold waited behind the jog"
+    view = server.manager.view(machine_id)
+    assert view["last_lapse"] is None, "heartbeats were held up behind the jog"
+    assert view["control"]["username"] == admin.username
+    sim.faults.resume_answering()
 
