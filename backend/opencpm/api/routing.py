@@ -13,8 +13,14 @@ stuck one. The route class here runs, in the endpoint's thread and in this order
 2. the commit of the request's unit of work (the rollback if the endpoint raised), so the
    connection is back in the pool before the thread is let go;
 3. the validation of the result against the response model (which reads the records the
-   endpoint returns: better here than on the event loop, where a lazy load would block it).
-FastAPI then sees a coroutine and only serializes the validated value on the event loop.
+   endpoint returns: better here than on the event loop, where a lazy load would block it);
+4. its serialisation to the JSON body, exactly as FastAPI would write it (the route's
+   response model and options), returned as a ready `Response`: FastAPI then sends it as it
+   is, without validating and encoding the value a second time on the event loop, where a
+   large page would hold the loop (and the machines' WebSockets) for milliseconds. The
+   declared response model, and so the OpenAPI document, stay as they are. A route whose
+   endpoint or dependencies take a `Response` parameter (to set cookies or headers), or that
+   has a response class of its own, is left to FastAPI.
 
 `async def` endpoints are left alone: they run on the event loop and must do no blocking I/O
 (if one takes `SessionDep`, its commit happens in a worker thread after it).
@@ -26,10 +32,14 @@ from __future__ import annotations
 import functools
 import inspect
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 from fastapi import APIRouter as FastAPIRouter
+from fastapi.datastructures import DefaultPlaceholder
+from fastapi.dependencies.models import Dependant
 from fastapi.routing import APIRoute
+from fastapi.utils import is_body_allowed_for_status_code
 from starlette.concurrency import run_in_threadpool
 from starlette.responses import Response
 
@@ -40,15 +50,58 @@ class UnitOfWorkRoute(APIRoute):
     """An `APIRoute` whose plain `def` endpoint commits in its own thread (see the module)."""
 
     def __init__(self, path: str, endpoint: Callable[..., Any], **kwargs: Any) -> None:
-        holder: list[Any] = [None]  # the response field, known once FastAPI has built it
+        holder: list[_ResponsePlan | None] = [None]  # known once FastAPI has built the route
         if not inspect.iscoroutinefunction(endpoint):
             endpoint = _in_one_thread(endpoint, holder)
         super().__init__(path, endpoint, **kwargs)
         if holder[0] is None:
-            holder[0] = self.response_field
+            holder[0] = self._response_plan()
+
+    def _response_plan(self) -> _ResponsePlan:
+        status_code = self.status_code or 200
+        serialize = (
+            self.response_field is not None
+            and isinstance(self.response_class, DefaultPlaceholder)
+            and is_body_allowed_for_status_code(status_code)
+            and not _takes_response(self.dependant)
+        )
+        return _ResponsePlan(
+            field=self.response_field,
+            serialize=serialize,
+            status_code=status_code,
+            options={
+                "include": self.response_model_include,
+                "exclude": self.response_model_exclude,
+                "by_alias": self.response_model_by_alias,
+                "exclude_unset": self.response_model_exclude_unset,
+                "exclude_defaults": self.response_model_exclude_defaults,
+                "exclude_none": self.response_model_exclude_none,
+            },
+        )
 
 
-def _in_one_thread(endpoint: Callable[..., Any], holder: list[Any]) -> Callable[..., Any]:
+@dataclass(frozen=True)
+class _ResponsePlan:
+    """What the endpoint's thread does with the result: validate it against `field`, and if
+    `serialize`, write the JSON body with the route's options and status code."""
+
+    field: Any
+    serialize: bool
+    status_code: int
+    options: dict[str, Any]
+
+
+def _takes_response(dependant: Dependant) -> bool:
+    """Whether the endpoint or any of its dependencies sets headers, cookies or the status on
+    FastAPI's sub-response (which FastAPI merges only into a response it builds itself)."""
+    return dependant.response_param_name is not None or any(
+        _takes_response(sub) for sub in dependant.dependencies
+    )
+
+
+def _in_one_thread(
+    endpoint: Callable[..., Any], holder: list[_ResponsePlan | None]
+) -> Callable[..., Any]:
     @functools.wraps(endpoint)  # FastAPI reads the parameters through __wrapped__
     async def run_endpoint(**values: Any) -> Any:
         return await run_in_threadpool(_endpoint_then_commit, endpoint, values, holder[0])
@@ -56,7 +109,9 @@ def _in_one_thread(endpoint: Callable[..., Any], holder: list[Any]) -> Callable[
     return run_endpoint
 
 
-def _endpoint_then_commit(endpoint: Callable[..., Any], values: dict[str, Any], field: Any) -> Any:
+def _endpoint_then_commit(
+    endpoint: Callable[..., Any], values: dict[str, Any], plan: _ResponsePlan | None
+) -> Any:
     work = request_unit_of_work.get()
     try:
         result = endpoint(**values)
@@ -66,11 +121,15 @@ def _endpoint_then_commit(endpoint: Callable[..., Any], values: dict[str, Any], 
         if work is not None and not work.finished:
             work.rollback()
         raise
-    if field is None or isinstance(result, Response):
+    if plan is None or plan.field is None or isinstance(result, Response):
         return result
-    value, errors = field.validate(result, {}, loc=("response",))
-    # On errors FastAPI validates again and reports them as it always does.
-    return result if errors else value
+    value, errors = plan.field.validate(result, {}, loc=("response",))
+    if errors:
+        return result  # FastAPI validates again and reports them as it always does
+    if not plan.serialize:
+        return value
+    body = plan.field.serialize_json(value, **plan.options)
+    return Response(content=body, status_code=plan.status_code, media_type="application/json")
 
 
 class APIRouter(FastAPIRouter):
