@@ -32,6 +32,16 @@ def shown_to(user: User, record: Any) -> PatientOut:
     return out
 
 
+def listed_to(user: User, row: Any) -> PatientOut:
+    """`shown_to` for a row of the list query: it holds exactly `PatientOut`'s columns, typed
+    by the table, so it is not validated again (fifty validations were a tenth of the
+    request)."""
+    out = PatientOut.model_construct(**row._mapping)
+    if user.role is Role.PATIENT:
+        out.notes = None
+    return out
+
+
 @router.get("", response_model=PatientPage)
 def list_patients(
     user: CurrentUser,
@@ -56,7 +66,7 @@ def list_patients(
         actor=actor,
     )
     return PatientPage(
-        items=[shown_to(user, p) for p in items], total=total, limit=limit, offset=offset
+        items=[listed_to(user, row) for row in items], total=total, limit=limit, offset=offset
     )
 
 
