@@ -45,10 +45,11 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from datetime import UTC, date, datetime, timedelta
 from datetime import time as day_time
+from operator import itemgetter
 from pathlib import Path
 from typing import Any
 
-from sqlalchemy import Engine, create_engine, func, insert, select, text
+from sqlalchemy import JSON, Connection, Engine, create_engine, insert, text
 from sqlalchemy.engine import make_url
 
 with warnings.catch_warnings():
@@ -96,7 +97,7 @@ TARGET_PROGRESS_MS = 100.0
 TARGET_DASHBOARD_MS = 200.0
 PASSWORD = "bench-password-0123"
 SEED = 2026
-BATCH = 200  # sessions per insert batch (each with ~30 trace chunks)
+BATCH = 1000  # sessions per transaction (each with ~60 trace chunks of 30 s)
 OUTCOMES = (
     (SessionStatus.COMPLETED, 0.85),
     (SessionStatus.STOPPED, 0.08),
@@ -222,6 +223,78 @@ def database_bytes(engine: Engine) -> tuple[int, int]:
         return int(total or 0), int(trace or 0)
 
 
+# --- bulk writing -----------------------------------------------------------------------------
+
+
+class BulkWriter:
+    """Rows written as fast as the driver takes them: each column's own bind processing (so a
+    row is stored exactly as `insert(Model)` would store it), then one executemany of plain
+    tuples on SQLite or one COPY on PostgreSQL per call. SQLAlchemy's executemany costs more
+    per row than the database does (parameter processing, compiled-statement bookkeeping);
+    with ~3 million trace chunks that was most of the seeding time.
+
+    JSON values are serialised once per object: every run of a program shares its routine and
+    proof dicts (~5 kB of JSON), so `memo` keeps each shared object's text (and the object, so
+    that its id is not reused)."""
+
+    def __init__(self) -> None:
+        self.memo: dict[int, tuple[Any, str]] = {}
+
+    def _json(self, value: Any) -> str:
+        found = self.memo.get(id(value))
+        if found is not None and found[0] is value:
+            return found[1]
+        text = json.dumps(value)  # SQLAlchemy's JSON serialiser on both dialects
+        if isinstance(value, dict) and len(text) > 1000:  # the shared routine and proof
+            self.memo[id(value)] = (value, text)
+        return text
+
+    def write(self, db: Connection, model: Any, rows: list[dict[str, Any]]) -> None:
+        if not rows:
+            return
+        table = model.__table__
+        names = list(rows[0])
+        # A column left out gets NULL (or the server's default), not the model's default:
+        # the rows must name every column that has one.
+        defaulted = [c.name for c in table.c if c.default is not None and c.name not in names]
+        assert not defaulted, f"{table.name}: no value for {defaulted}"
+        converters: list[tuple[int, Any]] = []
+        for index, name in enumerate(names):
+            column_type = table.c[name].type
+            if isinstance(column_type, JSON):
+                converters.append((index, self._json))
+            else:
+                processor = column_type._cached_bind_processor(db.dialect)
+                if processor is not None:
+                    converters.append((index, processor))
+        pick = itemgetter(*names)
+        values: list[Any] = [pick(row) for row in rows]
+        if converters:
+            converted = []
+            for row in values:
+                cells = list(row)
+                for index, convert in converters:
+                    if cells[index] is not None or convert == self._json:
+                        cells[index] = convert(cells[index])
+                converted.append(cells)
+            values = converted
+        raw = db.connection.driver_connection
+        assert raw is not None
+        listed = ", ".join(names)
+        if db.dialect.name == "postgresql":
+            with raw.cursor() as cursor:
+                with cursor.copy(f"COPY {table.name} ({listed}) FROM STDIN") as copy:
+                    for row in values:
+                        copy.write_row(row)
+        else:
+            cursor = raw.cursor()
+            try:
+                marks = ", ".join("?" for _ in names)
+                cursor.executemany(f"INSERT INTO {table.name} ({listed}) VALUES ({marks})", values)
+            finally:
+                cursor.close()
+
+
 # --- seeding ----------------------------------------------------------------------------------
 
 
@@ -316,120 +389,130 @@ def seed(engine: Engine, args: argparse.Namespace, today: date) -> Seeded:
 
     per_patient = max(1, round(args.sessions / args.patients))
     session_id = 0
-    sessions = dry_runs = measurements = 0
+    sessions = dry_runs = measurements = trace_bytes = 0
     minutes = 0.0
     patient_sessions: dict[int, int] = {}
-    pending: list[tuple[int, Any]] = []
+    # The rows of the patients not written yet, table by table in the order of their foreign
+    # keys; written (one transaction) every BATCH sessions.
+    pending: dict[Any, list[dict[str, Any]]] = {
+        model: [] for model in (Patient, RangeOfMotion, Prescription, PrescriptionVersion)
+    }
+    runs: list[tuple[int, Any]] = []
+    writer = BulkWriter()
 
-    def flush(db: Any) -> None:
-        if not pending:
-            return
-        db.execute(insert(TherapySession), [dict(run.session, id=sid) for sid, run in pending])
-        db.execute(insert(SessionEvent), [e for sid, run in pending for e in run.events(sid)])
-        db.execute(insert(SessionTraceChunk), [c for sid, run in pending for c in run.chunks(sid)])
-        pending.clear()
+    def flush() -> int:
+        written = 0
+        with engine.begin() as db:
+            for model, rows in pending.items():
+                writer.write(db, model, rows)
+                rows.clear()
+            writer.write(db, TherapySession, [dict(run.session, id=sid) for sid, run in runs])
+            writer.write(db, SessionEvent, [e for sid, run in runs for e in run.events(sid)])
+            chunks = [c for sid, run in runs for c in run.chunks(sid)]
+            writer.write(db, SessionTraceChunk, chunks)
+            written += sum(len(c["data"]) for c in chunks)
+        runs.clear()
+        return written
 
+    for pid in range(1, args.patients + 1):
+        kind = MachineKind.ANKLE if rng.random() < 0.7 else MachineKind.SHOULDER
+        side = Side.RIGHT if rng.random() < 0.6 else Side.LEFT
+        therapist = therapist_ids[(pid - 1) % len(therapist_ids)]
+        spw = rng.choice((2, 3, 3, 3, 4))
+        weeks = max(2, round(per_patient / spw / (1 - 0.1)))
+        course_start = year_start + timedelta(days=rng.randrange(0, max(1, 364 - weeks * 7)))
+        course_start -= timedelta(days=course_start.weekday())  # a Monday
+        pending[Patient].append({
+            "id": pid, "name": f"Patient {pid:04d}", "sex": "unknown", "treated_side": side,
+            "joint": kind, "diagnosis": "benchmark", "notes": "", "therapist_id": therapist,
+            "created_at": now, "updated_at": now,
+        })  # fmt: skip
+        # Weekly measurements over the course: the range improves.
+        for week in range(weeks + 1):
+            moment = _moment(course_start + timedelta(weeks=week), 9)
+            method = MeasurementMethod.JOG if week else MeasurementMethod.GONIOMETER
+            lever = profiles[kind].lever_arm_mm
+            for movement, angle in _limits(kind, week / max(1, weeks)).items():
+                reachable = angle < kinematics.REACHABLE_LIMIT_DEG
+                pending[RangeOfMotion].append(
+                    {
+                        "patient_id": pid,
+                        "side": side,
+                        "movement": movement,
+                        "angle_deg": angle,
+                        "mm": kinematics.mm_for_angle(angle, lever) if reachable else None,
+                        "method": method,
+                        "machine_id": machine_of[kind],
+                        "lever_arm_mm": lever,
+                        "pain_score": rng.randint(1, 5),
+                        "note": "",
+                        "measured_by_id": therapist,
+                        "measured_at": moment,
+                        "recorded_at": moment,
+                    }
+                )
+                measurements += 1
+        # One prescription, revised at mid-course (a new version of its terms).
+        created = _moment(course_start, 10)
+        pending[Prescription].append({
+            "id": pid, "patient_id": pid, "status": PrescriptionStatus.ENDED
+            if course_start + timedelta(weeks=weeks) < today else PrescriptionStatus.ACTIVE,
+            "latest_version": 2, "created_by_id": therapist, "created_at": created,
+            "updated_at": created, "end_reason": "", "fit_ok": True, "fit_violations": [],
+        })  # fmt: skip
+        end = course_start + timedelta(weeks=weeks, days=-1)
+        for version in (1, 2):
+            pending[PrescriptionVersion].append(
+                {
+                    "id": 2 * pid - 2 + version,
+                    "prescription_id": pid,
+                    "version": version,
+                    "routine_version_id": routine_version_of[kind],
+                    "machine_kind": kind,
+                    "treated_side": side,
+                    "sessions_per_week": spw,
+                    "start_date": course_start,
+                    "end_date": end,
+                    "instructions": "",
+                    "staff_notes": "",
+                    "created_by_id": therapist,
+                    "created_at": created + timedelta(weeks=(version - 1) * (weeks // 2)),
+                }
+            )
+        # A dry run, then the booked sessions of the course.
+        booked = [course_start + timedelta(weeks=w, days=d)
+                  for w in range(weeks) for d in BOOKED_DAYS[spw]]  # fmt: skip
+        booked = [d for d in booked if d <= today]
+        rng.shuffle(booked)
+        attended = sorted(booked[:per_patient])
+        owner = {"patient_id": pid, "prescription_id": pid}
+        for index, day in enumerate([None, *attended]):
+            session_kind = SessionKind.DRY_RUN if day is None else SessionKind.THERAPY
+            template = templates[(kind, side, session_kind)]
+            status = SessionStatus.COMPLETED if day is None else _outcome(rng)
+            at = created + timedelta(minutes=20) if day is None else _moment(day, 8 + pid % 10)
+            run = template.run(
+                therapist_id=therapist, created_at=at, status=status,
+                fraction=rng.uniform(0.2, 0.9),
+                pain_before=None if day is None else rng.randint(2, 6),
+                pain_after=None if day is None else rng.randint(1, 5),
+            )  # fmt: skip
+            version = 1 if day is None or index <= len(attended) // 2 else 2
+            run.session.update(owner, prescription_version_id=2 * pid - 2 + version)
+            session_id += 1
+            runs.append((session_id, run))
+            if day is None:
+                dry_runs += 1
+            else:
+                sessions += 1
+                minutes += run.ran_s / 60.0
+                patient_sessions[pid] = patient_sessions.get(pid, 0) + 1
+        if len(runs) >= BATCH:
+            trace_bytes += flush()
+        if pid % 100 == 0:
+            print(f"  {pid} patients, {sessions} sessions ({time.perf_counter() - started:.0f} s)")
+    trace_bytes += flush()
     with engine.begin() as db:
-        for pid in range(1, args.patients + 1):
-            kind = MachineKind.ANKLE if rng.random() < 0.7 else MachineKind.SHOULDER
-            side = Side.RIGHT if rng.random() < 0.6 else Side.LEFT
-            therapist = therapist_ids[(pid - 1) % len(therapist_ids)]
-            spw = rng.choice((2, 3, 3, 3, 4))
-            weeks = max(2, round(per_patient / spw / (1 - 0.1)))
-            course_start = year_start + timedelta(days=rng.randrange(0, max(1, 364 - weeks * 7)))
-            course_start -= timedelta(days=course_start.weekday())  # a Monday
-            db.execute(insert(Patient).values(
-                id=pid, name=f"Patient {pid:04d}", sex="unknown", treated_side=side, joint=kind,
-                diagnosis="benchmark", notes="", therapist_id=therapist, created_at=now,
-                updated_at=now))  # fmt: skip
-            # Weekly measurements over the course: the range improves.
-            rows = []
-            for week in range(weeks + 1):
-                moment = _moment(course_start + timedelta(weeks=week), 9)
-                method = MeasurementMethod.JOG if week else MeasurementMethod.GONIOMETER
-                lever = profiles[kind].lever_arm_mm
-                for movement, angle in _limits(kind, week / max(1, weeks)).items():
-                    reachable = angle < kinematics.REACHABLE_LIMIT_DEG
-                    rows.append(
-                        {
-                            "patient_id": pid,
-                            "side": side,
-                            "movement": movement,
-                            "angle_deg": angle,
-                            "mm": kinematics.mm_for_angle(angle, lever) if reachable else None,
-                            "method": method,
-                            "machine_id": machine_of[kind],
-                            "lever_arm_mm": lever,
-                            "pain_score": rng.randint(1, 5),
-                            "note": "",
-                            "measured_by_id": therapist,
-                            "measured_at": moment,
-                            "recorded_at": moment,
-                        }
-                    )
-            db.execute(insert(RangeOfMotion), rows)
-            measurements += len(rows)
-            # One prescription, revised at mid-course (a new version of its terms).
-            created = _moment(course_start, 10)
-            db.execute(insert(Prescription).values(
-                id=pid, patient_id=pid, status=PrescriptionStatus.ENDED
-                if course_start + timedelta(weeks=weeks) < today else PrescriptionStatus.ACTIVE,
-                latest_version=2, created_by_id=therapist, created_at=created, updated_at=created,
-                end_reason="", fit_ok=True, fit_violations=[]))  # fmt: skip
-            end = course_start + timedelta(weeks=weeks, days=-1)
-            for version in (1, 2):
-                db.execute(
-                    insert(PrescriptionVersion).values(
-                        id=2 * pid - 2 + version,
-                        prescription_id=pid,
-                        version=version,
-                        routine_version_id=routine_version_of[kind],
-                        machine_kind=kind,
-                        treated_side=side,
-                        sessions_per_week=spw,
-                        start_date=course_start,
-                        end_date=end,
-                        instructions="",
-                        staff_notes="",
-                        created_by_id=therapist,
-                        created_at=created + timedelta(weeks=(version - 1) * (weeks // 2)),
-                    )
-                )
-            # A dry run, then the booked sessions of the course.
-            booked = [course_start + timedelta(weeks=w, days=d)
-                      for w in range(weeks) for d in BOOKED_DAYS[spw]]  # fmt: skip
-            booked = [d for d in booked if d <= today]
-            rng.shuffle(booked)
-            attended = sorted(booked[:per_patient])
-            owner = {"patient_id": pid, "prescription_id": pid}
-            for index, day in enumerate([None, *attended]):
-                session_kind = SessionKind.DRY_RUN if day is None else SessionKind.THERAPY
-                template = templates[(kind, side, session_kind)]
-                status = SessionStatus.COMPLETED if day is None else _outcome(rng)
-                at = created + timedelta(minutes=20) if day is None else _moment(day, 8 + pid % 10)
-                run = template.run(
-                    therapist_id=therapist, created_at=at, status=status,
-                    fraction=rng.uniform(0.2, 0.9),
-                    pain_before=None if day is None else rng.randint(2, 6),
-                    pain_after=None if day is None else rng.randint(1, 5),
-                )  # fmt: skip
-                version = 1 if day is None or index <= len(attended) // 2 else 2
-                run.session.update(owner, prescription_version_id=2 * pid - 2 + version)
-                session_id += 1
-                pending.append((session_id, run))
-                if day is None:
-                    dry_runs += 1
-                else:
-                    sessions += 1
-                    minutes += run.ran_s / 60.0
-                    patient_sessions[pid] = patient_sessions.get(pid, 0) + 1
-            if len(pending) >= BATCH:
-                flush(db)
-            if pid % 100 == 0:
-                print(
-                    f"  {pid} patients, {sessions} sessions ({time.perf_counter() - started:.0f} s)"
-                )
-        flush(db)
         if engine.dialect.name == "postgresql":
             for table in EXPLICIT_IDS:
                 db.execute(
@@ -440,12 +523,8 @@ def seed(engine: Engine, args: argparse.Namespace, today: date) -> Seeded:
                 )
             for table in ANALYZED:  # this schema's tables only, not the whole database
                 db.execute(text(f"ANALYZE {table}"))
-    if engine.dialect.name == "sqlite":
-        with engine.begin() as db:
+        else:
             db.execute(text("ANALYZE"))
-    trace_bytes = 0
-    with engine.connect() as db:
-        trace_bytes = int(db.scalar(select(func.sum(func.length(SessionTraceChunk.data)))) or 0)
     return Seeded(therapist_ids, patient_sessions, sessions, minutes, dry_runs, measurements,
                   time.perf_counter() - started, trace_bytes)  # fmt: skip
 

@@ -139,13 +139,14 @@ class SessionTemplate:
         return PastRun(self, session, status, started, ended, ran_s, count, therapist_id)
 
     def chunk(self, first: int, count: int) -> bytes:
-        """The encoded samples [first, first + count) (full chunks are shared by every run)."""
+        """The encoded samples [first, first + count), encoded once per template: full chunks
+        are shared by every run, and so is the last (partial) chunk of every completed run
+        (encoding is most of the cost of a run's rows). At most one entry per (chunk, length)
+        of the trace, so the cache stays bounded."""
         key = (first, count)
         cached = self._chunks.get(key)
         if cached is None:
-            cached = encode_samples(self.samples[first : first + count])
-            if count == CHUNK_SAMPLES:
-                self._chunks[key] = cached
+            cached = self._chunks[key] = encode_samples(self.samples[first : first + count])
         return cached
 
 
