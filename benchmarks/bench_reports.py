@@ -1,12 +1,13 @@
 """A clinic year's reports: how long the exports take.
 
     .venv/bin/python benchmarks/bench_reports.py [--backend sqlite|postgresql|both]
-        [--therapists 20] [--patients 1000] [--sessions 50000] [--repeat 3] [--keep]
+        [--therapists 20] [--patients 1000] [--sessions 50000] [--repeat 3] [--keep | --reuse]
         [--no-write]
 
 Seeds the clinic year of `bench_clinic.py` (its own seeding code: `--therapists` therapists,
 `--patients` patients, `--sessions` half-hour therapy sessions with their timelines and 10 Hz
-position traces) on SQLite and PostgreSQL, then times, after one warm-up each:
+position traces, written with bulk COPY / executemany: about a minute per database on a
+quiet 2-core machine) on SQLite and PostgreSQL, then times, after one warm-up each:
 - the year's session report as CSV (`GET /api/reports/sessions.csv?from=&to=`: every therapy
   session of the seeded year, the whole streamed body read by a logged-in admin through the
   app), median of `--repeat`;
@@ -19,6 +20,10 @@ Targets: CSV < 5 s on PostgreSQL, progress PDF < 2 s, FHIR bundle < 1 s. Figures
 benchmarks/results/reports.json, with the moment and the machine's load average of each
 backend's run (a run of one backend keeps the other's figures). Not a test: it never fails
 on speed.
+
+`--reuse` keeps the seeded database (one per set of parameters) and measures it again on the
+next run instead of seeding anew; the periods are then those of the day it was seeded, and
+the results say `"reused_database": true`.
 """
 
 from __future__ import annotations
@@ -29,25 +34,32 @@ import os
 import platform
 import statistics
 import sys
+import tempfile
 import time
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from datetime import UTC, date, datetime, timedelta
+from pathlib import Path
 from typing import Any
 
 import bench_clinic
+from sqlalchemy import Engine, create_engine, func, inspect, select, text
+from sqlalchemy.engine import make_url
 from sqlalchemy.orm import Session
 
 with warnings.catch_warnings():
     warnings.simplefilter("ignore")
     from fastapi.testclient import TestClient
 
-from opencpm.core.db import Database
+from opencpm.core.db import Database, create_db_engine, run_migrations
 from opencpm.domain.reports.fhir import build_fhir_bundle
 from opencpm.domain.reports.progress_report import build_progress_report
+from opencpm.domain.sessions.models import SessionKind, TherapySession
 from opencpm.main import create_app
 
 RESULTS = bench_clinic.RESULTS.parent / "reports.json"
+REUSED_SQLITE = Path(tempfile.gettempdir()) / "opencpm-bench-reports"
 TARGETS_S = {"csv": 5.0, "progress_pdf": 2.0, "fhir": 1.0}
 
 
@@ -143,25 +155,128 @@ def measure(url: str, seeded: bench_clinic.Seeded, repeat: int, today: date) -> 
     return results
 
 
-def run_backend(name: str, args: argparse.Namespace, today: date) -> dict[str, Any]:
-    print(f"{name}: seeding {args.therapists} therapists, {args.patients} patients, "
-          f"{args.sessions} sessions")  # fmt: skip
-    if name == "sqlite":
-        context = bench_clinic.sqlite_database()
-    else:
-        base = os.environ.get("OPENCPM_BENCH_DATABASE_URL") or os.environ.get(
-            "OPENCPM_TEST_DATABASE_URL", "postgresql+psycopg://postgres@127.0.0.1:5432/test"
+MARKER = "opencpm_bench_seed"  # the reused database's seeding: parameters, day, seconds
+
+
+def _parameters(args: argparse.Namespace) -> dict[str, int]:
+    return {"therapists": args.therapists, "patients": args.patients, "sessions": args.sessions}
+
+
+def _reusable(engine: Engine, args: argparse.Namespace) -> tuple[date, float] | None:
+    """The seeding day and seconds of a database seeded earlier with these parameters."""
+    with engine.connect() as db:
+        if not inspect(db).has_table(MARKER):
+            return None
+        row = db.execute(text(f"SELECT parameters, seeded_on, seed_s FROM {MARKER}")).first()
+    if row is None or json.loads(row[0]) != _parameters(args):
+        return None
+    return date.fromisoformat(str(row[1])[:10]), float(row[2])
+
+
+def _mark(engine: Engine, args: argparse.Namespace, today: date, seconds: float) -> None:
+    with engine.begin() as db:
+        db.execute(text(f"CREATE TABLE {MARKER} (parameters TEXT, seeded_on TEXT, seed_s FLOAT)"))
+        db.execute(
+            text(f"INSERT INTO {MARKER} VALUES (:parameters, :seeded_on, :seed_s)"),
+            {"parameters": json.dumps(_parameters(args)), "seeded_on": today.isoformat(),
+             "seed_s": seconds},
+        )  # fmt: skip
+
+
+def _seeded_earlier(
+    engine: Engine, args: argparse.Namespace, seconds: float
+) -> bench_clinic.Seeded:
+    """What `bench_clinic.seed` returned, read back from the database."""
+    s = TherapySession
+    with engine.connect() as db:
+        counts = db.execute(
+            select(s.patient_id, func.count())
+            .where(s.kind == SessionKind.THERAPY)
+            .group_by(s.patient_id)
+        ).all()
+    patient_sessions = {int(patient): int(count) for patient, count in counts}
+    return bench_clinic.Seeded(
+        therapist_ids=list(range(2, args.therapists + 2)), patient_sessions=patient_sessions,
+        sessions=sum(patient_sessions.values()), session_minutes=0.0, dry_runs=0,
+        measurements=0, seconds=seconds, trace_bytes=0,
+    )  # fmt: skip
+
+
+@contextmanager
+def _database(name: str, args: argparse.Namespace) -> Iterator[tuple[str, Engine]]:
+    base = os.environ.get("OPENCPM_BENCH_DATABASE_URL") or os.environ.get(
+        "OPENCPM_TEST_DATABASE_URL", "postgresql+psycopg://postgres@127.0.0.1:5432/test"
+    )
+    if not args.reuse:
+        context = (
+            bench_clinic.sqlite_database()
+            if name == "sqlite"
+            else bench_clinic.postgresql_database(base, args.keep)
         )
-        context = bench_clinic.postgresql_database(base, args.keep)
-    with context as (url, engine):
-        seeded = bench_clinic.seed(engine, args, today)
-        print(f"  seeded in {seeded.seconds:.0f} s: {seeded.sessions} sessions")
+        with context as found:
+            yield found
+        return
+    # One database per set of parameters, kept for the next run.
+    label = f"{args.therapists}_{args.patients}_{args.sessions}"
+    if name == "sqlite":
+        REUSED_SQLITE.mkdir(parents=True, exist_ok=True)
+        url = f"sqlite:///{REUSED_SQLITE / f'clinic_{label}.sqlite3'}"
+    else:
+        schema = f"opencpm_bench_reports_{label}"
+        url = (
+            make_url(base)
+            .update_query_dict({"options": f"-csearch_path={schema}"})
+            .render_as_string(hide_password=False)
+        )
+        admin = create_engine(base, isolation_level="AUTOCOMMIT")
+        with admin.connect() as connection:
+            connection.execute(text(f'CREATE SCHEMA IF NOT EXISTS "{schema}"'))
+        admin.dispose()
+    engine = create_db_engine(url)
+    try:
+        yield url, engine
+    finally:
+        engine.dispose()
+
+
+def _drop_everything(engine: Engine) -> None:
+    """Empty a half-seeded (or differently seeded) reused database before seeding it anew."""
+    with engine.begin() as db:
+        if engine.dialect.name == "postgresql":
+            schema = db.scalar(text("SELECT current_schema()"))
+            db.execute(text(f'DROP SCHEMA "{schema}" CASCADE'))
+            db.execute(text(f'CREATE SCHEMA "{schema}"'))
+            return
+    engine.dispose()
+    path = Path(str(engine.url.database))
+    for leftover in (path, path.with_name(path.name + "-wal"), path.with_name(path.name + "-shm")):
+        leftover.unlink(missing_ok=True)
+
+
+def run_backend(name: str, args: argparse.Namespace, today: date) -> dict[str, Any]:
+    print(f"{name}: {args.therapists} therapists, {args.patients} patients, "
+          f"{args.sessions} sessions")  # fmt: skip
+    with _database(name, args) as (url, engine):
+        earlier = _reusable(engine, args) if args.reuse else None
+        if earlier is not None:
+            today, seconds = earlier
+            seeded = _seeded_earlier(engine, args, seconds)
+            print(f"  reusing the database seeded on {today} ({seeded.sessions} sessions)")
+        else:
+            if args.reuse:
+                _drop_everything(engine)
+                run_migrations(url)
+            seeded = bench_clinic.seed(engine, args, today)
+            print(f"  seeded in {seeded.seconds:.0f} s: {seeded.sessions} sessions")
+            if args.reuse:
+                _mark(engine, args, today, seeded.seconds)
         figures = measure(url, seeded, args.repeat, today)
         return {
             "measured_at": datetime.now(UTC).isoformat(timespec="seconds"),
             "load_average": [round(x, 1) for x in os.getloadavg()],
             "sessions": seeded.sessions,
             "seed_s": round(seeded.seconds, 1),
+            "reused_database": earlier is not None,
             **figures,
         }
 
@@ -174,6 +289,12 @@ def main() -> int:
     parser.add_argument("--sessions", type=int, default=50_000)
     parser.add_argument("--repeat", type=int, default=3)
     parser.add_argument("--keep", action="store_true", help="keep the PostgreSQL schema")
+    parser.add_argument(
+        "--reuse", action="store_true",
+        help="seed once into a kept database per set of parameters (SQLite: a file under "
+        f"{REUSED_SQLITE}; PostgreSQL: schema opencpm_bench_reports_<parameters>) and measure "
+        "that one on later runs",
+    )  # fmt: skip
     parser.add_argument("--no-write", action="store_true", help="do not write results/")
     args = parser.parse_args()
     today = datetime.now(UTC).date()
