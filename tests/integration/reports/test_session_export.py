@@ -18,7 +18,7 @@ import openpyxl
 import pytest
 from fastapi import FastAPI
 from fastapi.testclient import TestClient
-from sqlalchemy import func, insert, select, update
+from sqlalchemy import event, func, insert, select, update
 
 from opencpm.cli.demo import insert_run, template_for
 from opencpm.core.db import Database
@@ -404,3 +404,31 @@ def test_sessions_recorded_before_the_extremes_were_kept_read_them_from_the_trac
     for sid, row in after.items():
         for column in angles:
             assert row[column] == before[sid][column], (sid, column)
+
+
+def test_the_export_reads_a_page_in_one_query_and_never_the_program_or_the_trace(
+    clinic: Clinic, db: Database
+) -> None:
+    statements: list[str] = []
+
+    def watch(_conn: Any, _cursor: Any, statement: str, *_args: Any) -> None:
+        statements.append(statement)
+
+    def export_statements(**params: Any) -> tuple[int, list[str]]:
+        statements.clear()
+        event.listen(db.engine, "before_cursor_execute", watch)
+        try:
+            rows = read_csv(export(clinic.admin, **params))
+        finally:
+            event.remove(db.engine, "before_cursor_execute", watch)
+        return len(rows), list(statements)
+
+    one, few = export_statements(patient_id=clinic.patients["c"])
+    every, many = export_statements()
+    assert (one, every) == (1, len(clinic.session_ids))
+    # Six rows cost no more statements than one: nothing is read per row (counts, names,
+    # extremes all come with the page).
+    assert len(many) <= len(few) + 1  # (the patient filter's own lookup aside)
+    assert sum("session_events" in s for s in many) == 1  # inside the page query
+    for statement in many:
+        assert "program_gz" not in statement and "session_trace_chunks" not in statement

@@ -20,6 +20,7 @@ from datetime import UTC, datetime
 from .session_rows import Cell, Column
 
 FORMULA_STARTS = ("=", "+", "-", "@", "\t", "\r")
+_FORMULA_FIRST = frozenset(FORMULA_STARTS)  # each is one character
 BOM = "\ufeff"
 MEDIA_TYPE = "text/csv"  # Starlette adds "; charset=utf-8"
 
@@ -30,7 +31,9 @@ def neutralise(text: str) -> str:
 
 
 def timestamp(value: datetime) -> str:
-    return value.astimezone(UTC).isoformat(timespec="seconds")
+    # The database's timestamps come back in UTC already (core.db.UtcDateTime).
+    utc = value if value.tzinfo is UTC else value.astimezone(UTC)
+    return utc.isoformat(timespec="seconds")
 
 
 def cell_text(value: Cell) -> str | int | float:
@@ -57,11 +60,18 @@ def csv_chunks(header: list[Column], pages: Iterable[list[list[Cell]]]) -> Itera
     writer.writerow([column.name for column in header])
     yield (BOM.encode("utf-8")) + take()
     # Only text and timestamp cells need work (the csv module writes numbers as they are and
-    # None as an empty cell): converting just those keeps a large export cheap.
-    converted = [i for i, column in enumerate(header) if column.kind in ("text", "datetime")]
+    # None as an empty cell): converting just those, inline, keeps a large export cheap.
+    texts = [i for i, column in enumerate(header) if column.kind == "text"]
+    times = [i for i, column in enumerate(header) if column.kind == "datetime"]
     for page in pages:
         for row in page:
-            for i in converted:
+            for i in texts:
+                value = row[i]
+                if value and isinstance(value, str) and value[0] in _FORMULA_FIRST:
+                    row[i] = "'" + value  # neutralise(value), without a call per cell
+                elif value is not None and not isinstance(value, str):
+                    row[i] = cell_text(value)
+            for i in times:
                 value = row[i]
                 if value is not None:
                     row[i] = cell_text(value)

@@ -23,10 +23,15 @@ Columns (`columns(deidentified)`; units in the names):
 How it stays cheap for any size: keyset pagination on the session id (`PAGE_ROWS` sessions a
 query, each page in its own short read transaction, so no transaction stays open while a slow
 client reads), bounded by the highest id when the export began (sessions started meanwhile
-are left for the next export). The counts of holds and comfort requests come from one grouped
-query per page. The angle extremes are the session's stored ones (`TherapySession.x_deg_min`...,
-kept by the recorder); only for a session recorded before they were kept is its trace decoded,
-one chunk at a time (`_trace_extremes`).
+are left for the next export). One query per page gives every cell: the joins for the names,
+the counts of holds and comfort requests as subqueries on the timeline's (session, seq) index,
+and the session's stored angle extremes (`TherapySession.x_deg_min`..., kept by the recorder).
+The stored G-code and the trace are never read; the routine, progress and proof are read as
+their JSON text and decoded in Python once per distinct text (`_routine_facts`,
+`_directions`: the sessions of one program share them), which costs PostgreSQL far less than
+extracting fields from a `json` document per row (it parses the whole document each time).
+Only for a session recorded before the extremes were kept is its trace decoded, one chunk at
+a time (`_trace_extremes`).
 """
 
 from __future__ import annotations
@@ -38,7 +43,7 @@ from datetime import datetime
 from functools import lru_cache
 from typing import Any, Literal
 
-from sqlalchemy import Text, cast, func, select
+from sqlalchemy import String, Text, cast, func, select, type_coerce
 from sqlalchemy.orm import Session
 
 from opencpm.core.db import Database
@@ -59,8 +64,9 @@ from opencpm.motion.geometry import Movement, Side
 
 from .filters import Scope, pseudonym
 
-PAGE_ROWS = 500
+PAGE_ROWS = 2000  # ~1 MB of CSV a page: few round trips, memory still flat
 MOVEMENTS = tuple(Movement)
+MOVEMENT_SLOTS = {movement: slot for slot, movement in enumerate(MOVEMENTS)}
 
 CellKind = Literal["int", "float", "text", "datetime"]
 Cell = int | float | str | datetime | None
@@ -126,7 +132,7 @@ def completed_cycles(
     status: SessionStatus, cycles: Sequence[int], progress: Mapping[str, Any] | None
 ) -> int | None:
     """Cycles finished by the end of the session (see the module docstring)."""
-    if status is SessionStatus.COMPLETED:
+    if status == SessionStatus.COMPLETED:
         return sum(cycles)
     if not isinstance(progress, Mapping):
         return None
@@ -147,40 +153,33 @@ class Extremes:
 
 
 @lru_cache(maxsize=256)
-def _directions(axes_text: str | None, side: Side) -> tuple[Movement, ...] | None:
-    """(X positive, X negative, Y positive, Y negative) movements of a profile's axis mapping
-    (JSON text) for a limb side: a left limb mirrors X (as `motion.kinematics.joint_angles`)."""
-    axes = _parsed(axes_text)
+def _directions(proof_text: str | None, side: Side) -> tuple[Movement, ...] | None:
+    """(X positive, X negative, Y positive, Y negative) movements of the axis mapping of the
+    profile in a proof (JSON text) for a limb side: a left limb mirrors X (as
+    `motion.kinematics.joint_angles`)."""
+    proof: Any = None if proof_text is None else json.loads(proof_text)
     try:
+        axes = proof["profile"]["axes"]
         x_positive = Movement(axes["x"]["positive"])
         x_negative = Movement(axes["x"]["negative"])
         y_positive = Movement(axes["y"]["positive"])
         y_negative = Movement(axes["y"]["negative"])
     except (KeyError, TypeError, ValueError):
         return None
-    if side is Side.LEFT:
+    if side == Side.LEFT:
         x_positive, x_negative = x_negative, x_positive
     return (x_positive, x_negative, y_positive, y_negative)
 
 
-def max_angles(extremes: Extremes, axes_text: str | None, side: Side) -> dict[Movement, float]:
-    """The largest angle reached per movement, from the trace's extremes and the axis mapping
-    of the profile that ran."""
-    directions = _directions(axes_text, side)
+@lru_cache(maxsize=256)
+def _angle_slots(proof_text: str | None, side: str) -> tuple[int, int, int, int] | None:
+    """`_directions` as positions in `MOVEMENTS` (a row's angle cells are filled by position:
+    hashing enum members per row costs more than the rest of the row)."""
+    directions = _directions(proof_text, Side(side))
     if directions is None:
-        return {}
-    x_positive, x_negative, y_positive, y_negative = directions
-    return {
-        x_positive: round(max(0.0, extremes.x_max), 2),
-        x_negative: round(max(0.0, -extremes.x_min), 2),
-        y_positive: round(max(0.0, extremes.y_max), 2),
-        y_negative: round(max(0.0, -extremes.y_min), 2),
-    }
-
-
-def _stored_extremes(r: Any) -> Extremes | None:
-    values = (r.x_deg_min, r.x_deg_max, r.y_deg_min, r.y_deg_max)
-    return None if any(v is None for v in values) else Extremes(*values)
+        return None
+    xp, xn, yp, yn = (MOVEMENT_SLOTS[m] for m in directions)
+    return (xp, xn, yp, yn)
 
 
 def _trace_extremes(db: Session, session_id: int) -> Extremes | None:
@@ -222,15 +221,31 @@ def _seconds(start: datetime | None, end: datetime | None) -> float | None:
 # --- pages ------------------------------------------------------------------------------------
 
 
-def _as_text(value: Any) -> Any:
-    """A JSON value read as its text: sessions of one routine share the same texts, so
-    `_parsed` decodes each distinct one once per export instead of once per row."""
-    return cast(value, Text)
+@dataclass(frozen=True)
+class RoutineFacts:
+    """What a row shows of the routine that ran."""
+
+    name: str
+    cycles: tuple[int, ...]  # per movement
+    prescribed: int | None  # all of them; None for a routine without movements
 
 
-@lru_cache(maxsize=1024)
-def _parsed(text: str | None) -> Any:
-    return None if text is None else json.loads(text)
+@lru_cache(maxsize=256)
+def _routine_facts(text: str | None) -> RoutineFacts:
+    routine = None if text is None else json.loads(text)
+    if not isinstance(routine, dict):
+        return RoutineFacts("", (), None)
+    cycles = tuple(_cycles(routine.get("movements")))
+    return RoutineFacts(str(routine.get("name") or ""), cycles, sum(cycles) if cycles else None)
+
+
+def _event_count(kind: EventKind) -> Any:
+    return (
+        select(func.count())
+        .where(SessionEvent.session_id == TherapySession.id, SessionEvent.kind == kind)
+        .correlate(TherapySession)
+        .scalar_subquery()
+    )
 
 
 def _page_query(scope: Scope, after: int, last: int) -> Any:
@@ -238,7 +253,8 @@ def _page_query(scope: Scope, after: int, last: int) -> Any:
     return (
         select(
             s.id,
-            s.kind,
+            # The enum columns as their stored text: the row shows the text anyway.
+            type_coerce(s.kind, String).label("kind"),
             s.patient_id,
             # An anonymised patient is named by the pseudonym of the anonymisation.
             func.coalesce(PatientAnonymisation.pseudonym, Patient.name).label("patient"),
@@ -248,22 +264,23 @@ def _page_query(scope: Scope, after: int, last: int) -> Any:
             s.machine_id,
             Machine.name.label("machine"),
             RoutineVersion.routine_id,
-            s.routine["name"].as_string().label("routine"),
             RoutineVersion.version.label("routine_version"),
-            _as_text(s.routine["movements"]).label("movements"),
+            cast(s.routine, Text).label("routine"),
             s.prescription_id,
-            s.side,
-            _as_text(s.progress).label("progress"),
+            type_coerce(s.side, String).label("side"),
+            cast(s.progress, Text).label("progress"),
             s.created_at,
             s.started_at,
             s.ended_at,
             s.planned_duration_s,
-            s.status,
+            type_coerce(s.status, String).label("status"),
             s.end_reason,
             s.pain_before,
             s.pain_after,
+            _event_count(EventKind.HOLD).label("holds"),
+            _event_count(EventKind.COMFORT_REQUEST).label("comfort_requests"),
             s.sample_count,
-            _as_text(s.proof[("profile", "axes")]).label("axes"),
+            cast(s.proof, Text).label("proof"),
             s.x_deg_min,
             s.x_deg_max,
             s.y_deg_min,
@@ -280,56 +297,51 @@ def _page_query(scope: Scope, after: int, last: int) -> Any:
     )
 
 
-def _event_counts(db: Session, ids: list[int]) -> dict[tuple[int, EventKind], int]:
-    rows = db.execute(
-        select(SessionEvent.session_id, SessionEvent.kind, func.count())
-        .where(
-            SessionEvent.session_id.in_(ids),
-            SessionEvent.kind.in_((EventKind.HOLD, EventKind.COMFORT_REQUEST)),
-        )
-        .group_by(SessionEvent.session_id, SessionEvent.kind)
-    ).all()
-    return {(sid, kind): int(count) for sid, kind, count in rows}
-
-
-def _row(r: Any, counts: dict[tuple[int, EventKind], int], extremes: Extremes | None,
-         who: list[Cell]) -> list[Cell]:  # fmt: skip
+def _row(r: Any, extremes: Extremes | None, who: list[Cell]) -> list[Cell]:
     # Unpacked by position (in `_page_query`'s order): much cheaper than a lookup by name.
     (sid, kind, _patient_id, _patient, therapist_id, full_name, username, machine_id, machine,
-     routine_id, routine, routine_version, movements, prescription_id, side, progress,
-     created_at, started_at, ended_at, planned_duration_s, status, end_reason, pain_before,
-     pain_after, _samples, axes, *_extremes) = r  # fmt: skip
-    cycles = _cycles(_parsed(movements))
-    angles = max_angles(extremes, axes, side) if extremes is not None else {}
+     routine_id, routine_version, routine_text, prescription_id, side, progress, created_at,
+     started_at, ended_at, planned_duration_s, status, end_reason, pain_before, pain_after,
+     holds, comfort_requests, _samples, proof, *_extremes) = r  # fmt: skip
+    routine = _routine_facts(routine_text)
+    angles: list[Cell] = [None] * len(MOVEMENTS)
+    slots = _angle_slots(proof, side) if extremes is not None else None
+    if extremes is not None and slots is not None:
+        x_positive, x_negative, y_positive, y_negative = slots
+        angles[x_positive] = round(max(0.0, extremes.x_max), 2)
+        angles[x_negative] = round(max(0.0, -extremes.x_min), 2)
+        angles[y_positive] = round(max(0.0, extremes.y_max), 2)
+        angles[y_negative] = round(max(0.0, -extremes.y_min), 2)
     # The progress is only needed (and only decoded) for a session that did not complete.
-    progress = None if status is SessionStatus.COMPLETED else json.loads(progress or "null")
+    completed = status == SessionStatus.COMPLETED
+    progress = None if completed else json.loads(progress or "null")
     return [
         sid,
-        kind.value,
+        kind,
         *who,
         therapist_id,
         full_name or username,
         machine_id,
         machine,
         routine_id,
-        routine or "",
+        routine.name,
         routine_version,
         prescription_id,
-        side.value,
-        sum(cycles) if cycles else None,
-        completed_cycles(status, cycles, progress),
+        side,
+        routine.prescribed,
+        sum(routine.cycles) if completed else completed_cycles(status, routine.cycles, progress),
         created_at,
         started_at,
         ended_at,
         _seconds(started_at, ended_at),
         round(planned_duration_s, 1),
-        status.value,
+        status,
         end_reason,
         pain_before,
         pain_after,
-        counts.get((sid, EventKind.HOLD), 0),
-        counts.get((sid, EventKind.COMFORT_REQUEST), 0),
-        *[angles.get(m) for m in MOVEMENTS],
+        holds,
+        comfort_requests,
+        *angles,
     ]
 
 
@@ -356,24 +368,27 @@ class SessionRows:
         deidentified = self.scope.filters.deidentified
         while True:
             with self.database.unit_of_work() as db:
-                rows = db.execute(_page_query(self.scope, after, last)).all()
+                # Core rows straight from the connection: the ORM's row handling would cost
+                # more than building the rows does.
+                rows = db.connection().execute(_page_query(self.scope, after, last)).all()
                 if not rows:
                     return
-                ids = [r.id for r in rows]
-                counts = _event_counts(db, ids)
                 page = []
                 for r in rows:
-                    extremes = _stored_extremes(r)
-                    if extremes is None and r.sample_count:
-                        extremes = _trace_extremes(db, r.id)  # recorded before they were kept
+                    x_min, x_max, y_min, y_max = r[-4:]
+                    extremes = (
+                        Extremes(x_min, x_max, y_min, y_max)
+                        if x_min is not None and x_max is not None
+                        and y_min is not None and y_max is not None
+                        else _trace_extremes(db, r[0]) if r.sample_count  # kept since 0009
+                        else None
+                    )  # fmt: skip
                     who: list[Cell] = (
-                        [pseudonym(self.pseudonym_key, r.patient_id)]
-                        if deidentified
-                        else [r.patient_id, r.patient]
+                        [pseudonym(self.pseudonym_key, r[2])] if deidentified else [r[2], r[3]]
                     )
-                    page.append(_row(r, counts, extremes, who))
+                    page.append(_row(r, extremes, who))
             self.count += len(page)
-            after = ids[-1]
+            after = rows[-1].id
             yield page
             if len(rows) < PAGE_ROWS:
                 return
