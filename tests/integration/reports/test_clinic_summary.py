@@ -6,7 +6,7 @@ patients may not have it; bad dates are 422; each download is audited."""
 from __future__ import annotations
 
 import io
-from datetime import timedelta
+from datetime import UTC, date, datetime, time, timedelta
 from typing import Any
 
 import pypdf
@@ -22,6 +22,10 @@ from test_session_export import (  # the records of the session report's tests
 
 from opencpm.core.db import Database
 from opencpm.domain.audit.models import AuditEvent
+from opencpm.domain.reports.clinic_summary import summarise
+from opencpm.domain.reports.filters import SessionFilters, resolve_scope
+from opencpm.domain.sessions.models import SessionKind, TherapySession
+from opencpm.domain.users.models import Role, User
 
 PERIOD = {"from": MONDAY.isoformat(), "to": (MONDAY + timedelta(days=13)).isoformat()}
 
@@ -84,3 +88,40 @@ def test_each_download_is_audited(clinic: Clinic, db: Database) -> None:  # noqa
         "report": "clinic_summary", "format": "pdf", "rows": 4, "complete": True,
         "filters": {"date_from": PERIOD["from"], "date_to": PERIOD["to"]},
     }  # fmt: skip
+
+
+def test_the_database_counts_weeks_and_seconds_as_python_would(
+    clinic: Clinic,  # noqa: F811
+    db: Database,
+) -> None:
+    # A session created late on a Sunday (UTC) belongs to the week before; one that ended a
+    # fraction of a millisecond before a whole second keeps its exact duration.
+    sunday = clinic.sessions_of["a"][1]
+    with db.unit_of_work() as s:
+        record = s.get(TherapySession, sunday)
+        assert record is not None and record.started_at is not None
+        record.created_at = datetime.combine(MONDAY + timedelta(days=6), time(23, 59, 59), UTC)
+        record.ended_at = record.started_at + timedelta(seconds=600, microseconds=499_766)
+    with db.unit_of_work() as s:
+        admin = s.scalars(select(User).where(User.role == Role.ADMIN)).first()
+        assert admin is not None
+        start, end = MONDAY - timedelta(days=7), MONDAY + timedelta(days=13)
+        scope = resolve_scope(s, admin, SessionFilters(date_from=start, date_to=end))
+        figures = summarise(s, scope, start, end)
+        rows = s.execute(
+            select(TherapySession.created_at, TherapySession.started_at, TherapySession.ended_at,
+                   TherapySession.therapist_id)
+            .where(TherapySession.kind == SessionKind.THERAPY)
+        ).all()  # fmt: skip
+    seconds: dict[int, float] = {}
+    per_week: dict[date, int] = {}
+    for created, started, ended, therapist_id in rows:
+        seconds[therapist_id] = seconds.get(therapist_id, 0.0) + (ended - started).total_seconds()
+        monday = created.date() - timedelta(days=created.weekday())
+        per_week[monday] = per_week.get(monday, 0) + 1
+    assert {t: round(v.seconds, 6) for t, v in figures.therapists.items()} == {
+        t: round(v, 6) for t, v in seconds.items()
+    }
+    assert {w: t.sessions for w, t in figures.weeks.items() if t.sessions} == per_week
+    # Five sessions in the first week (the Sunday one among them), one in the second.
+    assert per_week == {MONDAY: 5, MONDAY + timedelta(days=7): 1}

@@ -21,8 +21,11 @@ week, summed over the patients and weeks, divided by the sessions prescribed (on
 extra sessions make up neither for another week nor for another patient); *hours*: first line
 streamed to the end, holds included.
 
-The session rows are read in batches (`yield_per`) and folded as they come, so a clinic's year
-costs one pass and little memory.
+The database does the counting: one GROUP BY gives the sessions, the sessions done and their
+seconds per therapist, machine, patient, week and end state, folded here into the therapist,
+machine, week and period tallies and the sessions done per patient and week (for the
+adherence): a clinic's year is one grouped query of some thousands of rows, not a pass over
+every session in Python.
 """
 
 from __future__ import annotations
@@ -33,7 +36,7 @@ from dataclasses import dataclass, field
 from datetime import UTC, date, datetime, time, timedelta
 from typing import Any
 
-from sqlalchemy import select
+from sqlalchemy import Date, Float, cast, func, select
 from sqlalchemy.orm import Session
 
 from opencpm.domain.audit.service import Actor
@@ -66,17 +69,14 @@ class Tally:
     done: int = 0
     by_status: dict[SessionStatus, int] = field(default_factory=lambda: defaultdict(int))
     seconds: float = 0.0
-    patients: set[int] = field(default_factory=set)
+    patients: set[int] = field(default_factory=set)  # kept for the period's total only
 
-    def add(self, status: SessionStatus, patient_id: int, started: datetime | None,
-            ended: datetime | None) -> None:  # fmt: skip
-        self.sessions += 1
-        self.by_status[status] += 1
-        self.patients.add(patient_id)
-        if started is not None:
-            self.done += 1
-            if ended is not None:
-                self.seconds += (ended - started).total_seconds()
+    def add_group(self, status: SessionStatus, sessions: int, done: int, seconds: float) -> None:
+        """`sessions` sessions that ended in `status`, `done` of them streamed, for `seconds`."""
+        self.sessions += sessions
+        self.by_status[status] += sessions
+        self.done += done
+        self.seconds += seconds
 
     @property
     def ended(self) -> int:
@@ -111,34 +111,61 @@ def _weeks(start: date, end: date) -> list[date]:
     return weeks
 
 
+def _week_of_creation(db: Session) -> Any:
+    """The Monday (UTC) of the week a session's record was created, in SQL."""
+    created = TherapySession.created_at
+    if db.get_bind().dialect.name == "postgresql":
+        return cast(func.date_trunc("week", func.timezone("UTC", created)), Date)
+    # SQLite keeps UTC text: six days back, then forward to a Monday (the same day if it is).
+    return func.date(created, "-6 days", "weekday 1")
+
+
+def _streamed_seconds(db: Session) -> Any:
+    """First line streamed -> end, in seconds (NULL unless both are known), in SQL."""
+    s = TherapySession
+    if db.get_bind().dialect.name == "postgresql":
+        return cast(func.extract("epoch", s.ended_at - s.started_at), Float)
+
+    # SQLite keeps 'YYYY-MM-DD HH:MM:SS.ffffff': the whole seconds by strftime, then the
+    # microseconds (its date functions work in milliseconds: julianday would round each
+    # difference, and strftime rounds :26.9997 up to :27 when given the fraction).
+    def whole(column: Any) -> Any:
+        return func.strftime("%s", func.substr(column, 1, 19))
+
+    def fraction(column: Any) -> Any:
+        return cast(func.substr(column, 20), Float)
+
+    return whole(s.ended_at) - whole(s.started_at) + (fraction(s.ended_at) - fraction(s.started_at))
+
+
+def _as_date(value: Any) -> date:
+    return value if isinstance(value, date) else date.fromisoformat(str(value)[:10])
+
+
 def summarise(db: Session, scope: Scope, start: date, end: date) -> Summary:
     """The figures of the period for the sessions in `scope` (see the module docstring)."""
+    s = TherapySession
     total = Tally()
     therapists: dict[int, Tally] = defaultdict(Tally)
     machines: dict[int, Tally] = defaultdict(Tally)
     weeks: dict[date, Tally] = defaultdict(Tally)
     done: dict[tuple[int, date], int] = defaultdict(int)  # (patient, week) -> sessions done
-    rows = db.execute(
+    week = _week_of_creation(db).label("week")
+    groups = db.execute(
         select(
-            TherapySession.therapist_id,
-            TherapySession.machine_id,
-            TherapySession.patient_id,
-            TherapySession.status,
-            TherapySession.created_at,
-            TherapySession.started_at,
-            TherapySession.ended_at,
+            s.therapist_id, s.machine_id, s.patient_id, week, s.status, func.count(),
+            func.count(s.started_at), func.coalesce(func.sum(_streamed_seconds(db)), 0.0),
         )
-        .join(Patient, Patient.id == TherapySession.patient_id)
+        .join(Patient, Patient.id == s.patient_id)
         .where(*scope.conditions)
-        .execution_options(yield_per=2000)
-    )
-    for therapist_id, machine_id, patient_id, status, created, started, ended in rows:
-        week = _monday(created.date())
-        for tally in (total, therapists[therapist_id], machines[machine_id], weeks[week]):
-            tally.add(status, patient_id, started, ended)
-        if started is not None:
-            done[(patient_id, week)] += 1
-    rows.close()
+        .group_by(s.therapist_id, s.machine_id, s.patient_id, week, s.status)
+    )  # fmt: skip
+    for therapist_id, machine_id, patient_id, monday, status, sessions, streamed, seconds in groups:
+        monday = _as_date(monday)
+        for tally in (total, therapists[therapist_id], machines[machine_id], weeks[monday]):
+            tally.add_group(status, int(sessions), int(streamed), float(seconds))
+        total.patients.add(patient_id)
+        done[(patient_id, monday)] += int(streamed)
 
     patient_ids = list(db.scalars(select(Patient.id).where(*scope.patients)))
     week_list = _weeks(start, end)
