@@ -87,7 +87,12 @@ _PENDING = "opencpm_audit_pending"
 def _write_pending(db: Session) -> None:
     rows = db.info.pop(_PENDING, None)  # popped first: the INSERT below is a statement too
     if rows:
-        db.execute(insert(cast(Table, AuditEvent.__table__)), rows)
+        # On the session's connection, not through the ORM: the rows are plain values, and
+        # the ORM's bulk-insert path cost more than the statement (a tenth of a list page).
+        db.connection().execute(_INSERT_EVENTS, rows)
+
+
+_INSERT_EVENTS = insert(cast(Table, AuditEvent.__table__))
 
 
 @event.listens_for(Session, "do_orm_execute")
