@@ -32,14 +32,18 @@ def shown_to(user: User, record: Any) -> PatientOut:
     return out
 
 
-def listed_to(user: User, row: Any) -> PatientOut:
-    """`shown_to` for a row of the list query: it holds exactly `PatientOut`'s columns, typed
-    by the table, so it is not validated again (fifty validations were a tenth of the
-    request)."""
-    out = PatientOut.model_construct(**row._mapping)
+_OUT_FIELDS = tuple(PatientOut.model_fields)
+
+
+def listed_to(user: User, row: Any) -> dict[str, Any]:
+    """`shown_to` for a row of `service.list_patients` or `service.view_patient`: the row
+    holds exactly `PatientOut`'s columns in its order, so it becomes the dict the route
+    validates and writes in one pass of pydantic's core (api/routing.py), with no model built
+    from attributes first (on a list page, fifty of them were a fifth of the request)."""
+    item = dict(zip(_OUT_FIELDS, row, strict=True))
     if user.role is Role.PATIENT:
-        out.notes = None
-    return out
+        item["notes"] = None
+    return item
 
 
 @router.get("", response_model=PatientPage)
@@ -52,7 +56,7 @@ def list_patients(
     therapist_id: Annotated[int | None, Query(ge=1, le=MAX_DB_INT)] = None,
     limit: Annotated[int, Query(ge=1, le=100)] = 20,
     offset: Annotated[int, Query(ge=0, le=1_000_000)] = 0,
-) -> PatientPage:
+) -> dict[str, Any]:
     items, total = service.list_patients(
         db,
         user,
@@ -65,9 +69,12 @@ def list_patients(
         ),
         actor=actor,
     )
-    return PatientPage(
-        items=[listed_to(user, row) for row in items], total=total, limit=limit, offset=offset
-    )
+    return {
+        "items": [listed_to(user, row) for row in items],
+        "total": total,
+        "limit": limit,
+        "offset": offset,
+    }
 
 
 @router.post("", response_model=PatientOut, status_code=status.HTTP_201_CREATED)
@@ -80,8 +87,8 @@ def create_patient(
 @router.get("/{patient_id}", response_model=PatientOut)
 def get_patient(
     patient_id: PatientId, user: CurrentUser, actor: RequestActor, db: SessionDep
-) -> PatientOut:
-    return shown_to(user, service.view_patient(db, user, patient_id, actor=actor))
+) -> dict[str, Any]:
+    return listed_to(user, service.view_patient(db, user, patient_id, actor=actor))
 
 
 @router.patch("/{patient_id}", response_model=PatientOut)

@@ -105,11 +105,17 @@ def get_patient(db: Session, user: User, patient_id: int) -> Patient:
     return patient
 
 
-def view_patient(db: Session, user: User, patient_id: int, *, actor: Actor) -> Patient:
-    """`get_patient` that leaves a `patient.viewed` audit record."""
-    patient = get_patient(db, user, patient_id)
-    record(db, AuditAction.PATIENT_VIEWED, actor=actor, target_type="patient", target_id=patient.id)
-    return patient
+def view_patient(db: Session, user: User, patient_id: int, *, actor: Actor) -> Row[Any]:
+    """The patient as `get_patient` finds it (NotFound alike), as a plain row of the columns a
+    `PatientOut` shows, like a list page's (read, never changed: no ORM object), with a
+    `patient.viewed` audit record."""
+    row = db.execute(
+        select(*_LIST_COLUMNS).where(Patient.id == patient_id, visible_to(user))
+    ).first()
+    if row is None:
+        raise NotFound(f"no patient with id {patient_id}")
+    record(db, AuditAction.PATIENT_VIEWED, actor=actor, target_type="patient", target_id=row.id)
+    return row
 
 
 def _require_staff(user: User) -> None:
