@@ -6,9 +6,11 @@
 - `time_series`, `weekly_bars`: the two chart shapes the reports share.
 
 matplotlib wants a writable configuration directory for its font cache: the package's
-`__init__` settles `MPLCONFIGDIR` before any module of it imports matplotlib. Rendering is
-serialised by a lock: matplotlib's font cache and text layout are not thread-safe, and
-endpoints run in a thread pool.
+`__init__` settles `MPLCONFIGDIR` before any module of it imports matplotlib. matplotlib
+itself is imported by the first chart, not with this module: with numpy it is most of a
+second of the server's start-up, which only a PDF download needs (the first one pays it).
+Rendering is serialised by a lock: matplotlib's font cache and text layout are not
+thread-safe, and endpoints run in a thread pool.
 """
 
 from __future__ import annotations
@@ -17,14 +19,10 @@ import io
 import threading
 from collections.abc import Sequence
 from datetime import date, datetime
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import matplotlib
-from matplotlib.backends.backend_agg import FigureCanvasAgg
-from matplotlib.dates import AutoDateLocator, ConciseDateFormatter
-from matplotlib.figure import Figure
-
-matplotlib.use("Agg")
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
 _RENDER_LOCK = threading.Lock()
 
@@ -34,6 +32,9 @@ FONT_SIZE = 8
 
 def new_figure(width_in: float = 7.0, height_in: float = 2.6) -> Figure:
     """A figure in the reports' style (DejaVu Sans, small type, light grid)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
     figure = Figure(figsize=(width_in, height_in))
     # Fixed margins: a layout engine would cost more than drawing the chart.
     figure.subplots_adjust(left=0.09, right=0.985, bottom=0.14, top=0.88)
@@ -59,6 +60,7 @@ def style_axes(axes: object, *, title: str = "", ylabel: str = "") -> None:
 def date_axis(axes: object) -> None:
     """Concise date ticks on the x axis."""
     from matplotlib.axes import Axes
+    from matplotlib.dates import AutoDateLocator, ConciseDateFormatter
 
     assert isinstance(axes, Axes)
     locator = AutoDateLocator(minticks=3, maxticks=8)  # type: ignore[no-untyped-call]

@@ -23,16 +23,15 @@ from __future__ import annotations
 import io
 from collections.abc import Sequence
 from datetime import UTC, datetime
+from functools import cache
 from pathlib import Path
 from typing import Any
 
-import matplotlib
 from fpdf import FPDF, FontFace
 from fpdf.enums import TableCellFillMode, XPos, YPos
 
 DEFAULT_CLINIC = "OpenCPM clinic"
 FONT = "DejaVu"
-_FONT_DIR = Path(matplotlib.get_data_path()) / "fonts" / "ttf"
 # Regular and bold only: each face costs its parsing time in every document.
 _FONT_FILES = {"": "DejaVuSans.ttf", "B": "DejaVuSans-Bold.ttf"}
 
@@ -46,9 +45,16 @@ BODY_SIZE = 10
 SMALL_SIZE = 8
 
 
+@cache
+def _font_dir() -> Path:
+    import matplotlib  # here, not at start-up (see charts.py)
+
+    return Path(matplotlib.get_data_path()) / "fonts" / "ttf"
+
+
 def font_path(style: str = "") -> Path:
     """The TTF file of the report font in `style` ("" or "B")."""
-    return _FONT_DIR / _FONT_FILES[style]
+    return _font_dir() / _FONT_FILES[style]
 
 
 def text_or_dash(value: object, suffix: str = "") -> str:
