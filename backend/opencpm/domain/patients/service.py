@@ -21,7 +21,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-from sqlalchemy import ColumnElement, Row, false, func, or_, select, true
+from sqlalchemy import ColumnElement, Row, Select, bindparam, false, func, or_, select, true
 from sqlalchemy.orm import Session
 
 from opencpm.core.db import utcnow
@@ -97,9 +97,37 @@ def list_patients(
     return list(rows), int(total)
 
 
+def _by_id_as_seen_by_each_role(statement: Select[Any]) -> dict[Role, Select[Any]]:
+    """`statement` for one patient id, narrowed by `visible_to` for each role, built once:
+    nearly every request reads its patient this way, and building the statement anew each
+    time (and its cache key) cost more than running it."""
+    by_id = statement.where(Patient.id == bindparam("patient_id"))
+    return {
+        Role.ADMIN: by_id,
+        Role.THERAPIST: by_id.where(Patient.therapist_id == bindparam("user_id")),
+        Role.PATIENT: by_id.where(Patient.user_id == bindparam("user_id")),
+    }
+
+
+_PATIENT_AS_SEEN = _by_id_as_seen_by_each_role(select(Patient))
+_ROW_AS_SEEN = _by_id_as_seen_by_each_role(select(*_LIST_COLUMNS))
+
+
+def _as_seen_by(
+    statements: dict[Role, Select[Any]], user: User, patient_id: int
+) -> tuple[Select[Any] | None, dict[str, int]]:
+    """`user`'s statement of `_by_id_as_seen_by_each_role` and its parameters (None: a role
+    that sees no patient)."""
+    parameters = {"patient_id": patient_id}
+    if user.role is not Role.ADMIN:
+        parameters["user_id"] = user.id
+    return statements.get(user.role), parameters
+
+
 def get_patient(db: Session, user: User, patient_id: int) -> Patient:
-    """The patient if `user` may see it, else NotFound (no existence leak)."""
-    patient = db.scalar(select(Patient).where(Patient.id == patient_id, visible_to(user)))
+    """The patient if `user` may see it (`visible_to`), else NotFound (no existence leak)."""
+    statement, parameters = _as_seen_by(_PATIENT_AS_SEEN, user, patient_id)
+    patient: Patient | None = None if statement is None else db.scalar(statement, parameters)
     if patient is None:
         raise NotFound(f"no patient with id {patient_id}")
     return patient
@@ -109,9 +137,8 @@ def view_patient(db: Session, user: User, patient_id: int, *, actor: Actor) -> R
     """The patient as `get_patient` finds it (NotFound alike), as a plain row of the columns a
     `PatientOut` shows, like a list page's (read, never changed: no ORM object), with a
     `patient.viewed` audit record."""
-    row = db.execute(
-        select(*_LIST_COLUMNS).where(Patient.id == patient_id, visible_to(user))
-    ).first()
+    statement, parameters = _as_seen_by(_ROW_AS_SEEN, user, patient_id)
+    row = None if statement is None else db.execute(statement, parameters).first()
     if row is None:
         raise NotFound(f"no patient with id {patient_id}")
     record(db, AuditAction.PATIENT_VIEWED, actor=actor, target_type="patient", target_id=row.id)
