@@ -26,7 +26,7 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from datetime import UTC, date, datetime, time, timedelta
 
-from sqlalchemy import ColumnElement, and_, func, select
+from sqlalchemy import ColumnElement, and_, bindparam, func, select
 from sqlalchemy.orm import Session
 
 from opencpm.core.errors import Forbidden, ValidationFailed
@@ -100,27 +100,70 @@ class _Terms:
     sessions_per_week: int
 
 
+# The statements of a patient's progress, built once: rebuilding them (and their cache keys)
+# on every request cost about as much as running them.
+_TERMS = (
+    select(
+        Prescription.id,
+        Prescription.patient_id,
+        Prescription.ended_at,
+        PrescriptionVersion.created_at,
+        PrescriptionVersion.start_date,
+        PrescriptionVersion.end_date,
+        PrescriptionVersion.sessions_per_week,
+    )
+    .join(PrescriptionVersion, PrescriptionVersion.prescription_id == Prescription.id)
+    .where(
+        Prescription.patient_id.in_(bindparam("patient_ids", expanding=True)),
+        (Prescription.ended_at.is_(None)) | (Prescription.ended_at >= bindparam("from")),
+    )
+    .order_by(Prescription.id, PrescriptionVersion.version)
+)
+_MEASUREMENTS = (
+    select(RangeOfMotion)
+    .where(
+        RangeOfMotion.patient_id == bindparam("patient_id"),
+        RangeOfMotion.side == bindparam("side"),
+        RangeOfMotion.measured_at < bindparam("before"),
+    )
+    .order_by(RangeOfMotion.measured_at, RangeOfMotion.id)
+)
+_FEED_CAPS = (
+    select(FeedCap)
+    .where(
+        FeedCap.patient_id == bindparam("patient_id"),
+        FeedCap.set_at >= bindparam("from"),
+        FeedCap.set_at < bindparam("before"),
+    )
+    .order_by(FeedCap.set_at, FeedCap.id)
+)
+_SESSIONS = (
+    select(
+        TherapySession.id,
+        TherapySession.status,
+        TherapySession.created_at,
+        TherapySession.started_at,
+        TherapySession.ended_at,
+        TherapySession.pain_before,
+        TherapySession.pain_after,
+    )
+    .where(
+        TherapySession.patient_id == bindparam("patient_id"),
+        TherapySession.kind == SessionKind.THERAPY,
+        TherapySession.created_at >= bindparam("from"),
+        TherapySession.created_at < bindparam("before"),
+    )
+    .order_by(TherapySession.created_at, TherapySession.id)
+)
+
+
 def _terms_by_prescription(
     db: Session, patient_ids: Sequence[int], period_start: date
 ) -> dict[int, tuple[int, date | None, list[_Terms]]]:
     """prescription id -> (patient id, the day it ended or None, its versions oldest first),
     for the prescriptions of these patients that were not over before the period."""
     rows = db.execute(
-        select(
-            Prescription.id,
-            Prescription.patient_id,
-            Prescription.ended_at,
-            PrescriptionVersion.created_at,
-            PrescriptionVersion.start_date,
-            PrescriptionVersion.end_date,
-            PrescriptionVersion.sessions_per_week,
-        )
-        .join(PrescriptionVersion, PrescriptionVersion.prescription_id == Prescription.id)
-        .where(
-            Prescription.patient_id.in_(patient_ids),
-            (Prescription.ended_at.is_(None)) | (Prescription.ended_at >= _start_of(period_start)),
-        )
-        .order_by(Prescription.id, PrescriptionVersion.version)
+        _TERMS, {"patient_ids": list(patient_ids), "from": _start_of(period_start)}
     ).all()
     found: dict[int, tuple[int, date | None, list[_Terms]]] = {}
     for pid, patient_id, ended_at, created, start, end, per_week in rows:
@@ -177,13 +220,7 @@ def patient_progress(
     side = patient.treated_side
 
     measurements = db.scalars(
-        select(RangeOfMotion)
-        .where(
-            RangeOfMotion.patient_id == patient.id,
-            RangeOfMotion.side == side,
-            RangeOfMotion.measured_at < hi,
-        )
-        .order_by(RangeOfMotion.measured_at, RangeOfMotion.id)
+        _MEASUREMENTS, {"patient_id": patient.id, "side": side, "before": hi}
     ).all()
     baseline: dict[str, LimitPoint] = {}
     points: dict[str, list[LimitPoint]] = defaultdict(list)
@@ -204,27 +241,9 @@ def patient_progress(
         )
         for movement in joint_movements(patient.joint)
     ]
-    caps = db.scalars(
-        select(FeedCap)
-        .where(FeedCap.patient_id == patient.id, FeedCap.set_at >= lo, FeedCap.set_at < hi)
-        .order_by(FeedCap.set_at, FeedCap.id)
-    ).all()
-
-    sessions = db.execute(
-        select(
-            TherapySession.id,
-            TherapySession.status,
-            TherapySession.created_at,
-            TherapySession.started_at,
-            TherapySession.ended_at,
-            TherapySession.pain_before,
-            TherapySession.pain_after,
-        )
-        .where(
-            *_therapy([patient.id]), TherapySession.created_at >= lo, TherapySession.created_at < hi
-        )
-        .order_by(TherapySession.created_at, TherapySession.id)
-    ).all()
+    window = {"patient_id": patient.id, "from": lo, "before": hi}
+    caps = db.scalars(_FEED_CAPS, window).all()
+    sessions = db.execute(_SESSIONS, window).all()
     weeks = _weeks(start, end)
     terms = _terms_by_prescription(db, [patient.id], start)
     done: dict[date, int] = defaultdict(int)
