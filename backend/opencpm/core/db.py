@@ -21,6 +21,7 @@ module imports nothing above `core`.
 
 from __future__ import annotations
 
+import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -30,6 +31,7 @@ from typing import Any
 
 from sqlalchemy import DateTime, Engine, MetaData, create_engine, event
 from sqlalchemy.engine import URL, make_url
+from sqlalchemy.exc import DisconnectionError
 from sqlalchemy.orm import DeclarativeBase, Session, sessionmaker
 from sqlalchemy.types import TypeDecorator
 
@@ -107,9 +109,9 @@ def create_db_engine(
 ) -> Engine:
     """An engine for `url`. SQLite gets foreign keys on, a busy timeout and WAL journaling
     (readers never wait for the writer; writers wait for each other at most
-    `busy_timeout_s`), and its file's folder is created; PostgreSQL gets pre-ping so a
-    restarted server is survived. `foreign_keys=False` is for migrations (batch table rebuilds
-    on SQLite)."""
+    `busy_timeout_s`), and its file's folder is created; PostgreSQL pings a connection that
+    sat idle before reusing it (`_ping_when_idle`), so a restarted server is survived.
+    `foreign_keys=False` is for migrations (batch table rebuilds on SQLite)."""
     parsed = make_url(url)
     pool = pool or PoolLimits()
     pooling = {
@@ -139,7 +141,37 @@ def create_db_engine(
             cursor.close()
 
         return engine
-    return create_engine(parsed, echo=echo, pool_pre_ping=True, **pooling)
+    engine = create_engine(parsed, echo=echo, **pooling)
+    _ping_when_idle(engine)
+    return engine
+
+
+PING_AFTER_IDLE_S = 1.0
+"""A pooled PostgreSQL connection idle this long is pinged when it is taken again."""
+
+
+def _ping_when_idle(engine: Engine) -> None:
+    """Pre-ping, but only for connections that sat idle: a restarted server is survived as
+    with `pool_pre_ping` (a dead connection is replaced before the request sees it), without
+    a round trip on each of a request's checkouts while the server is busy (two a request:
+    most of the pings' cost was paid under load, where connections are seconds old at most
+    and a restart cannot have slipped in unseen)."""
+
+    @event.listens_for(engine, "checkin")
+    def _idle_from(_dbapi_connection: Any, record: Any) -> None:
+        record.info["idle_since"] = time.monotonic()
+
+    @event.listens_for(engine, "checkout")
+    def _ping_if_idle(dbapi_connection: Any, record: Any, _proxy: Any) -> None:
+        idle_since = record.info.get("idle_since")
+        if idle_since is None or time.monotonic() - idle_since < PING_AFTER_IDLE_S:
+            return
+        try:
+            alive = engine.dialect.do_ping(dbapi_connection)
+        except engine.dialect.loaded_dbapi.Error as exc:
+            raise DisconnectionError("the pooled connection is gone") from exc
+        if not alive:
+            raise DisconnectionError("the pooled connection is gone")
 
 
 class UnitOfWork:
