@@ -15,7 +15,7 @@ from hashlib import sha256
 from typing import Any
 
 from sqlalchemy import ColumnElement, and_, func, select
-from sqlalchemy.orm import Session
+from sqlalchemy.orm import Session, defer
 
 from opencpm.core.db import utcnow
 from opencpm.core.errors import Conflict, Forbidden, NotFound
@@ -92,6 +92,8 @@ def list_sessions(
     )
     rows = db.scalars(
         base.where(*conditions)
+        # A page shows no G-code: its compressed program stays in the database.
+        .options(defer(TherapySession.program_gz))
         .order_by(TherapySession.created_at.desc(), TherapySession.id.desc())
         .limit(query.limit)
         .offset(query.offset)
