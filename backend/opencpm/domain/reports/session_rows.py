@@ -64,7 +64,7 @@ from opencpm.motion.geometry import Movement, Side
 
 from .filters import Scope, pseudonym
 
-PAGE_ROWS = 2000  # ~1 MB of CSV a page: few round trips, memory still flat
+PAGE_ROWS = 500
 MOVEMENTS = tuple(Movement)
 MOVEMENT_SLOTS = {movement: slot for slot, movement in enumerate(MOVEMENTS)}
 
