@@ -41,9 +41,9 @@ from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from datetime import datetime
 from functools import lru_cache
-from typing import Any, Literal
+from typing import Any, Literal, NamedTuple
 
-from sqlalchemy import String, Text, cast, func, select, type_coerce
+from sqlalchemy import String, Text, bindparam, cast, func, select, type_coerce
 from sqlalchemy.orm import Session
 
 from opencpm.core.db import Database
@@ -142,9 +142,9 @@ def completed_cycles(
     return sum(cycles[:index]) + max(0, cycle - 1)
 
 
-@dataclass(frozen=True)
-class Extremes:
-    """The extremes of a trace's signed axis angles, in degrees."""
+class Extremes(NamedTuple):
+    """The extremes of a trace's signed axis angles, in degrees (a named tuple: one is made
+    per row, and a frozen dataclass costs several times as much to make)."""
 
     x_min: float
     x_max: float
@@ -248,7 +248,9 @@ def _event_count(kind: EventKind) -> Any:
     )
 
 
-def _page_query(scope: Scope, after: int, last: int) -> Any:
+def _page_query(scope: Scope, last: int) -> Any:
+    """The query of the page after the session id bound as `after` (built once per export:
+    building and compiling it per page would cost more than reading the page)."""
     s = TherapySession
     return (
         select(
@@ -291,7 +293,7 @@ def _page_query(scope: Scope, after: int, last: int) -> Any:
         .join(User, User.id == s.therapist_id)
         .join(Machine, Machine.id == s.machine_id)
         .outerjoin(RoutineVersion, RoutineVersion.id == s.routine_version_id)
-        .where(*scope.conditions, s.id > after, s.id <= last)
+        .where(*scope.conditions, s.id > bindparam("after"), s.id <= last)
         .order_by(s.id)
         .limit(PAGE_ROWS)
     )
@@ -366,20 +368,20 @@ class SessionRows:
             last = db.scalar(select(func.max(TherapySession.id))) or 0
         after = 0
         deidentified = self.scope.filters.deidentified
+        query = _page_query(self.scope, last)
         while True:
             with self.database.unit_of_work() as db:
                 # Core rows straight from the connection: the ORM's row handling would cost
                 # more than building the rows does.
-                rows = db.connection().execute(_page_query(self.scope, after, last)).all()
+                rows = db.connection().execute(query, {"after": after}).all()
                 if not rows:
                     return
                 page = []
                 for r in rows:
-                    x_min, x_max, y_min, y_max = r[-4:]
+                    stored = r[-4:]
                     extremes = (
-                        Extremes(x_min, x_max, y_min, y_max)
-                        if x_min is not None and x_max is not None
-                        and y_min is not None and y_max is not None
+                        Extremes._make(stored)
+                        if None not in stored
                         else _trace_extremes(db, r[0]) if r.sample_count  # kept since 0009
                         else None
                     )  # fmt: skip
