@@ -217,7 +217,7 @@ def list_sessions(
     )
     staff = service.is_staff(user)
     return SessionPage(
-        items=[service.session_out(s, staff=staff) for s in items],
+        items=[service.listed_session_out(s, staff=staff) for s in items],
         total=total,
         limit=limit,
         offset=offset,

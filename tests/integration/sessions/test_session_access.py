@@ -15,7 +15,9 @@ from sqlalchemy import select
 from opencpm.core.db import Database
 from opencpm.domain.audit.models import AuditEvent
 from opencpm.domain.audit.service import Actor
-from opencpm.domain.sessions.models import EventKind, SessionKind, SessionStatus
+from opencpm.domain.sessions.models import EventKind, SessionKind, SessionStatus, TherapySession
+from opencpm.domain.sessions.schemas import SessionPage
+from opencpm.domain.sessions.service import session_out
 from opencpm.domain.users.models import Role
 
 
@@ -180,3 +182,26 @@ def test_events_need_a_running_session_in_this_server(world: dict[str, Any]) -> 
     assert response.status_code == 422
     assert http.get("/api/sessions/999999").status_code == 404
     assert http.get("/api/sessions/0").status_code == 422
+
+
+def test_a_list_page_shows_each_session_as_its_own_record_does(
+    db: Database, world: dict[str, Any]
+) -> None:
+    """A list page reads the routine's name and the proof's motion-ahead bound in the
+    database instead of loading those documents: its body is byte for byte the one built
+    from the full records, for staff (notes included) and for the patient's own login."""
+    alice_http, _ = world["alice"]
+    patient_a = world["ids"]["patient_a"]
+    for http, staff, expected_ids in (
+        (alice_http, True, [world["dry"], world["running"], world["done"]]),
+        (world["patient_a"], False, [world["running"], world["done"]]),
+    ):
+        listed = http.get("/api/sessions", params={"patient_id": patient_a, "limit": 10})
+        assert listed.status_code == 200, listed.text
+        with db.unit_of_work() as s:
+            records = [s.get_one(TherapySession, sid) for sid in expected_ids]
+            items = [session_out(record, staff=staff) for record in records]
+        assert items[0].routine_name  # the fields read in the database are there
+        assert all(item.max_motion_ahead_s for item in items)
+        page = SessionPage(items=items, total=len(items), limit=10, offset=0)
+        assert listed.content == page.model_dump_json().encode()

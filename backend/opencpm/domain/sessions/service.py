@@ -68,9 +68,22 @@ class SessionQuery:
     offset: int = 0
 
 
+@dataclass(frozen=True)
+class ListedSession:
+    """A session of a list page, with the two fields of its routine and proof it shows."""
+
+    session: TherapySession
+    routine_name: str
+    max_motion_ahead_s: float | None
+
+
+_ROUTINE_NAME = TherapySession.routine["name"].as_string()
+_MAX_MOTION_AHEAD = TherapySession.proof["max_motion_ahead_s"].as_float()
+
+
 def list_sessions(
     db: Session, user: User, query: SessionQuery, *, actor: Actor
-) -> tuple[list[TherapySession], int]:
+) -> tuple[list[ListedSession], int]:
     """Newest first. A listing shows clinical data (status, pain before and after), so it is
     audited: one `session.listed` row naming the sessions shown (and the patient, when the
     listing is one patient's), like a prescription listing."""
@@ -90,10 +103,17 @@ def list_sessions(
         .join(Patient, Patient.id == TherapySession.patient_id)
         .where(*conditions)
     )
-    rows = db.scalars(
-        base.where(*conditions)
-        # A page shows no G-code: its compressed program stays in the database.
-        .options(defer(TherapySession.program_gz))
+    rows = db.execute(
+        base.add_columns(_ROUTINE_NAME, _MAX_MOTION_AHEAD)
+        .where(*conditions)
+        # A page shows no G-code and, of the routine and the proof, one field each (read by
+        # the database): the compressed program and those documents stay there (decoding
+        # them was a fifth of the request).
+        .options(
+            defer(TherapySession.program_gz),
+            defer(TherapySession.routine),
+            defer(TherapySession.proof),
+        )
         .order_by(TherapySession.created_at.desc(), TherapySession.id.desc())
         .limit(query.limit)
         .offset(query.offset)
@@ -104,9 +124,10 @@ def list_sessions(
         actor=actor,
         target_type="patient" if query.patient_id is not None else TARGET,
         target_id=query.patient_id,
-        detail={"session_ids": [row.id for row in rows]},
+        detail={"session_ids": [session.id for session, _, _ in rows]},
     )
-    return list(rows), int(total or 0)
+    listed = [ListedSession(session, name or "", ahead) for session, name, ahead in rows]
+    return listed, int(total or 0)
 
 
 def get_session(db: Session, user: User, session_id: int) -> TherapySession:
@@ -128,7 +149,30 @@ def session_out(session: TherapySession, *, staff: bool) -> SessionOut:
     return SessionOut(**_fields(session, staff=staff))
 
 
-def _fields(session: TherapySession, *, staff: bool) -> dict[str, Any]:
+def listed_session_out(listed: ListedSession, *, staff: bool) -> SessionOut:
+    """`session_out` for a list page's session, whose routine and proof were not loaded."""
+    return SessionOut(
+        **_fields(
+            listed.session,
+            staff=staff,
+            routine_name=listed.routine_name,
+            max_motion_ahead_s=listed.max_motion_ahead_s,
+        )
+    )
+
+
+def _fields(
+    session: TherapySession,
+    *,
+    staff: bool,
+    routine_name: str | None = None,
+    max_motion_ahead_s: float | None = None,
+) -> dict[str, Any]:
+    """The fields of a SessionOut. A list page passes the routine's name and the proof's
+    motion-ahead bound, read by the database; otherwise they come from the documents."""
+    if routine_name is None:
+        routine_name = str((session.routine or {}).get("name", ""))
+        max_motion_ahead_s = (session.proof or {}).get("max_motion_ahead_s")
     duration = None
     if session.started_at is not None and session.ended_at is not None:
         duration = round(max(0.0, (session.ended_at - session.started_at).total_seconds()), 3)
@@ -142,11 +186,11 @@ def _fields(session: TherapySession, *, staff: bool) -> dict[str, Any]:
         "machine_id": session.machine_id,
         "prescription_id": session.prescription_id,
         "routine_version_id": session.routine_version_id,
-        "routine_name": str((session.routine or {}).get("name", "")),
+        "routine_name": routine_name,
         "side": session.side,
         "program_sha256": session.program_sha256,
         "program_lines": session.program_lines,
-        "max_motion_ahead_s": (session.proof or {}).get("max_motion_ahead_s"),
+        "max_motion_ahead_s": max_motion_ahead_s,
         "planned_duration_s": session.planned_duration_s,
         "duration_s": duration,
         "pain_before": session.pain_before,
