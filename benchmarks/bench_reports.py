@@ -6,8 +6,8 @@
 
 Seeds the clinic year of `bench_clinic.py` (its own seeding code: `--therapists` therapists,
 `--patients` patients, `--sessions` half-hour therapy sessions with their timelines and 10 Hz
-position traces, written with bulk COPY / executemany: about a minute per database on a
-quiet 2-core machine) on SQLite and PostgreSQL, then times, after one warm-up each:
+position traces, written with bulk COPY / executemany: 1.5-2.5 minutes per database on
+the shared 2-core machine) on SQLite and PostgreSQL, then times, after one warm-up each:
 - the year's session report as CSV (`GET /api/reports/sessions.csv?from=&to=`: every therapy
   session of the seeded year, the whole streamed body read by a logged-in admin through the
   app), median of `--repeat`;
@@ -18,8 +18,8 @@ quiet 2-core machine) on SQLite and PostgreSQL, then times, after one warm-up ea
   `--repeat`.
 Targets: CSV < 5 s on PostgreSQL, progress PDF < 2 s, FHIR bundle < 1 s. Figures go to
 benchmarks/results/reports.json, with the moment and the machine's load average of each
-backend's run (a run of one backend keeps the other's figures). Not a test: it never fails
-on speed.
+backend's run (a run of one backend keeps the other's figures), and beside each median the
+median CPU time of this process (the app runs in it). Not a test: it never fails on speed.
 
 `--reuse` keeps the seeded database (one per set of parameters) and measures it again on the
 next run instead of seeding anew; the periods are then those of the day it was seeded, and
@@ -65,15 +65,19 @@ TARGETS_S = {"csv": 5.0, "progress_pdf": 2.0, "fhir": 1.0}
 
 def _median(call: Callable[[], Any], repeat: int) -> tuple[dict[str, float], Any]:
     result = call()  # warm-up: caches, the first query plans, matplotlib's fonts
-    samples = []
+    samples, cpu = [], []
     for _ in range(repeat):
-        start = time.perf_counter()
+        start, start_cpu = time.perf_counter(), time.process_time()
         result = call()
         samples.append(time.perf_counter() - start)
+        cpu.append(time.process_time() - start_cpu)
     figures = {
         "median_s": round(statistics.median(samples), 3),
         "min_s": round(min(samples), 3),
         "max_s": round(max(samples), 3),
+        # This process's CPU time (the app runs in it; the database server's is not counted):
+        # on a shared machine it says more than the wall-clock time does.
+        "cpu_median_s": round(statistics.median(cpu), 3),
     }
     return figures, result
 
