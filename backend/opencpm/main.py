@@ -41,7 +41,7 @@ from opencpm.api import (
     users,
     ws,
 )
-from opencpm.api.contract import install_contract
+from opencpm.api.contract import install_contract, prepare_routes
 from opencpm.api.routing import UnitOfWorkRoute
 from opencpm.core.admission import AdmissionControl, lanes_for
 from opencpm.core.body_limit import RequestBodyLimit
@@ -92,6 +92,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         # (WebSocket commands, session re-checks, the machines' audit records, static files).
         threads = anyio.to_thread.current_default_thread_limiter()
         threads.total_tokens = max(threads.total_tokens, sum(lane.limit for lane in lanes) + 24)
+        prepare_routes(app)  # again, for routes added after create_app (nothing to do if none)
         async with AsyncExitStack() as stack:
             # Device manager and any other long-lived service start here (feature lifespans).
             for feature_lifespan in LIFESPANS:
@@ -122,4 +123,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     for router in ROUTERS:
         app.include_router(router)
     mount_frontend(app, settings)
+    # The 405 guard's table and FastAPI's route contexts, built here rather than on the
+    # event loop by the first request (a few tenths of a second, api/contract.py).
+    prepare_routes(app)
     return app

@@ -34,6 +34,7 @@ later, without any work in the router:
 
 from __future__ import annotations
 
+import functools
 import json
 import re
 from collections.abc import Callable, Iterator
@@ -93,7 +94,9 @@ def install_contract(app: FastAPI) -> None:
     """The error handlers, the 405 guard and the OpenAPI post-processing (see the module)."""
     install_error_handlers(app)
     app.add_middleware(RequestHeaderLimits)  # header count, request target (core/header_limits)
-    app.router.routes.insert(0, MethodGuard(app))
+    guard = MethodGuard(app)
+    app.router.routes.insert(0, guard)
+    app.state.method_guard = guard
     generate = app.openapi
     processed: set[int] = set()
 
@@ -105,6 +108,14 @@ def install_contract(app: FastAPI) -> None:
         return schema
 
     app.openapi = openapi  # type: ignore[method-assign]  # FastAPI's documented override
+
+
+def prepare_routes(app: FastAPI) -> None:
+    """Build the 405 guard's table, and FastAPI's route contexts with it, before serving
+    (`create_app` once its routers are in, the lifespan again at start): otherwise the first
+    request builds them on the event loop."""
+    guard: MethodGuard = app.state.method_guard
+    guard.prepare()
 
 
 # --- 405 and Allow -------------------------------------------------------------------------------
@@ -136,36 +147,93 @@ def _http_routes(app: FastAPI) -> list[_PathMethods]:
     return found
 
 
+def _routers(app: FastAPI) -> list[Any]:
+    """The app's router and every router included in it, at any depth."""
+    found: list[Any] = []
+    pending: list[Any] = [app.router]
+    while pending:
+        router = pending.pop()
+        if any(router is seen for seen in found):
+            continue
+        found.append(router)
+        for route in getattr(router, "routes", ()):
+            included = getattr(route, "original_router", None)
+            if included is not None:
+                pending.append(included)
+    return found
+
+
 class MethodGuard(BaseRoute):
     """First in the route list: a request whose method the path does not have gets 405 with
     the path's `Allow` header, before any route that merely shares the path's shape (a
     parameter standing where the path has a literal) can take it. Every other request goes on
-    to the real routes. Routes added later count (the table is rebuilt when they change)."""
+    to the real routes. Routes added later count (the table is rebuilt when they change).
+
+    The table is built by `prepare()`, which `create_app` calls and the lifespan calls again
+    before serving: building it also builds FastAPI's route contexts of the included routers,
+    a few tenths of a second that would otherwise hold the event loop (and the machines'
+    heartbeats) on the first request. Each path's answer is kept in a bounded LRU cache
+    (paths carry ids), cleared whenever the table is rebuilt."""
+
+    CACHED_PATHS = 4096
 
     def __init__(self, app: FastAPI) -> None:
         self._app = app
         self._table: list[_PathMethods] = []
         self._version: object = None
+        self._routers: list[Any] = []
+        self._cached = functools.lru_cache(maxsize=self.CACHED_PATHS)(self._scan)
+
+    @property
+    def prepared(self) -> bool:
+        """Whether the table is built for the routes as they are now."""
+        version = self._current_version()
+        return version[1] is not None and version == self._version
+
+    def prepare(self) -> None:
+        """Build the table now (and with it FastAPI's route contexts), unless it is current."""
+        self._routes()
+
+    def _current_version(self) -> tuple[int, object]:
+        """FastAPI's route-change counters of the app's router and of every router included
+        (at any depth) when the table was built: adding a route or including a router bumps
+        the counter of the router it goes into. One addition per router, where FastAPI's own
+        `_get_routes_version` walks the tree on every call."""
+        try:
+            changes = sum(router._routes_version for router in self._routers)
+        except AttributeError:  # a FastAPI without the counters: rebuild every time
+            return len(self._app.router.routes), None
+        return len(self._app.router.routes), changes
 
     def _routes(self) -> list[_PathMethods]:
-        version = (len(self._app.router.routes), _routes_version(self._app))
+        version = self._current_version()
         if version != self._version or version[1] is None:
-            self._table, self._version = _http_routes(self._app), version
+            self._routers = _routers(self._app)
+            self._table, self._version = _http_routes(self._app), self._current_version()
+            self._cached.cache_clear()
         return self._table
 
-    def allowed_methods(self, path: str) -> set[str] | None:
-        """The methods of the most specific route path matching `path`; None: no route."""
-        matching = [route for route in self._routes() if route.regex.match(path) is not None]
+    def _scan(self, path: str) -> frozenset[str] | None:
+        matching = [route for route in self._table if route.regex.match(path) is not None]
         if not matching:
             return None
         best = min(route.specificity for route in matching)
-        return {m for route in matching if route.specificity == best for m in route.methods}
+        return frozenset(
+            m for route in matching if route.specificity == best for m in route.methods
+        )
+
+    def allowed_methods(self, path: str) -> set[str] | None:
+        """The methods of the most specific route path matching `path`; None: no route."""
+        self._routes()
+        allowed = self._cached(path)
+        return None if allowed is None else set(allowed)
 
     def matches(self, scope: Scope) -> tuple[Match, Scope]:
         if scope["type"] != "http":
             return Match.NONE, {}
-        allowed = self.allowed_methods(scope["path"])
-        if allowed is None or not allowed or scope["method"] in allowed:
+        self._routes()
+        allowed = self._cached(scope["path"])
+        if not allowed or scope["method"] in allowed:
             return Match.NONE, {}
         return Match.FULL, {"allowed_methods": sorted(allowed)}
 
@@ -226,12 +294,6 @@ def _automatic_errors(methods: set[str], dependant: Dependant) -> set[int]:
 def _error_content(status: int) -> dict[str, Any]:
     name = ValidationErrorBody.__name__ if status == 422 else ErrorBody.__name__
     return {"application/json": {"schema": {"$ref": f"{REF_PREFIX}{name}"}}}
-
-
-def _routes_version(app: FastAPI) -> object:
-    """FastAPI's counter of route changes (nested routers included), when it has one."""
-    version = getattr(app.router, "_get_routes_version", None)
-    return version() if callable(version) else None
 
 
 def _api_operations(app: FastAPI) -> Iterator[tuple[str, set[str], Dependant]]:

@@ -11,6 +11,7 @@ import pytest
 from fastapi import FastAPI
 from fastapi.testclient import TestClient
 
+from opencpm.api import contract
 from opencpm.core.errors import ErrorBody, ValidationErrorBody
 
 REF = "#/components/schemas/"
@@ -190,3 +191,40 @@ def test_documented_methods_agree_with_allow(
         response = admin.request("TRACE", concrete)
         assert response.status_code == 405, (path, response.text)
         assert set(response.headers["allow"].split(", ")) == {m.upper() for m in item}, path
+
+
+def test_the_405_table_is_built_before_the_first_request(
+    app: FastAPI, client_as: Callable[..., tuple[TestClient, Any]], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """create_app builds the guard's table (and FastAPI's route contexts with it), so the
+    first request does not hold the event loop for it; the answers for paths with ids are
+    right and stay right when they come from the guard's cache."""
+    guard = app.state.method_guard
+    assert guard.prepared
+
+    def rebuilt(_: FastAPI) -> None:
+        raise AssertionError("the 405 table was built by a request")
+
+    monkeypatch.setattr(contract, "_http_routes", rebuilt)
+    admin, _ = client_as("admin")
+    for machine_id in (7, 8, 7):
+        response = admin.delete(f"/api/machines/{machine_id}")
+        assert response.status_code == 405, response.text
+        assert response.headers["allow"] == "GET, PATCH"
+    response = admin.patch("/api/machines/ports")  # the literal, not /{machine_id}
+    assert response.status_code == 405
+    assert response.headers["allow"] == "GET"
+    assert admin.get("/api/machines/7").status_code != 405
+    assert admin.put("/api/patients/12").headers["allow"] == "GET, PATCH"
+
+
+def test_a_route_added_after_create_app_counts_for_405(app: FastAPI, client: TestClient) -> None:
+    assert client.post("/api/added-later").status_code == 404
+
+    @app.get("/api/added-later")
+    def added_later() -> dict[str, str]:
+        return {}
+
+    response = client.post("/api/added-later")
+    assert response.status_code == 405
+    assert response.headers["allow"] == "GET"
