@@ -31,6 +31,7 @@ from opencpm.domain.machines.schemas import MachineCreate
 from opencpm.domain.machines.service import create_machine, profile_of
 from opencpm.domain.patients.models import Patient
 from opencpm.domain.privacy.models import PatientAnonymisation
+from opencpm.domain.reports import session_rows
 from opencpm.domain.routines import service as routines
 from opencpm.domain.routines.models import PrescriptionVersion
 from opencpm.domain.routines.schemas import PrescriptionCreate, RoutineCreate
@@ -432,3 +433,21 @@ def test_the_export_reads_a_page_in_one_query_and_never_the_program_or_the_trace
     assert sum("session_events" in s for s in many) == 1  # inside the page query
     for statement in many:
         assert "program_gz" not in statement and "session_trace_chunks" not in statement
+
+
+def test_the_csv_is_the_same_byte_for_byte_whether_the_pages_carry_texts_or_their_keys(
+    clinic: Clinic, db: Database, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    if not session_rows.keyed_texts(db):
+        pytest.skip("the pages carry the texts themselves on this database")
+    # Small pages: the texts read for the first page serve the later ones.
+    monkeypatch.setattr(session_rows, "PAGE_ROWS", 2)
+    bodies = {}
+    for keyed in (False, True):
+        monkeypatch.setattr(session_rows, "keyed_texts", lambda _db, keyed=keyed: keyed)
+        for deidentified in ("false", "true"):
+            response = export(clinic.admin, deidentified=deidentified)
+            assert len(read_csv(response)) == len(clinic.session_ids)
+            bodies[keyed, deidentified] = response.content
+    assert bodies[True, "false"] == bodies[False, "false"]
+    assert bodies[True, "true"] == bodies[False, "true"]

@@ -29,7 +29,9 @@ and the session's stored angle extremes (`TherapySession.x_deg_min`..., kept by 
 The stored G-code and the trace are never read; the routine, progress and proof are read as
 their JSON text and decoded in Python once per distinct text (`_routine_facts`,
 `_directions`: the sessions of one program share them), which costs PostgreSQL far less than
-extracting fields from a `json` document per row (it parses the whole document each time).
+extracting fields from a `json` document per row (it parses the whole document each time). On
+PostgreSQL a page carries only a hash of the routine's and the proof's text, and each distinct
+text is read once per export (`_texts`).
 Only for a session recorded before the extremes were kept is its trace decoded, one chunk at
 a time (`_trace_extremes`).
 """
@@ -65,6 +67,7 @@ from opencpm.motion.geometry import Movement, Side
 from .filters import Scope, pseudonym
 
 PAGE_ROWS = 500
+ROUTINE, PROOF = 11, 26  # positions of the routine's and the proof's text (or key) in a row
 MOVEMENTS = tuple(Movement)
 MOVEMENT_SLOTS = {movement: slot for slot, movement in enumerate(MOVEMENTS)}
 
@@ -248,7 +251,17 @@ def _event_count(kind: EventKind) -> Any:
     )
 
 
-def _page_query(scope: Scope, last: int) -> Any:
+def _text_key(column: Any, keyed: bool) -> Any:
+    """A JSON column as its text, or (`keyed`, on PostgreSQL) as a 64-bit hash of its text (a
+    bigint instead of the document, whose text is then read once: `_texts`). PostgreSQL's
+    `hashtextextended` (the hash of its hash indexes and partitions) costs it far less than
+    md5, which measured slower than sending the text; a collision among the few hundred
+    distinct texts of an export has odds of about 1e-14."""
+    text = cast(column, Text)
+    return func.hashtextextended(text, 0) if keyed else text
+
+
+def _page_query(scope: Scope, last: int, keyed: bool) -> Any:
     """The query of the page after the session id bound as `after` (built once per export:
     building and compiling it per page would cost more than reading the page)."""
     s = TherapySession
@@ -267,7 +280,7 @@ def _page_query(scope: Scope, last: int) -> Any:
             Machine.name.label("machine"),
             RoutineVersion.routine_id,
             RoutineVersion.version.label("routine_version"),
-            cast(s.routine, Text).label("routine"),
+            _text_key(s.routine, keyed).label("routine"),
             s.prescription_id,
             type_coerce(s.side, String).label("side"),
             cast(s.progress, Text).label("progress"),
@@ -282,7 +295,7 @@ def _page_query(scope: Scope, last: int) -> Any:
             _event_count(EventKind.HOLD).label("holds"),
             _event_count(EventKind.COMFORT_REQUEST).label("comfort_requests"),
             s.sample_count,
-            cast(s.proof, Text).label("proof"),
+            _text_key(s.proof, keyed).label("proof"),
             s.x_deg_min,
             s.x_deg_max,
             s.y_deg_min,
@@ -299,12 +312,43 @@ def _page_query(scope: Scope, last: int) -> Any:
     )
 
 
-def _row(r: Any, extremes: Extremes | None, who: list[Cell]) -> list[Cell]:
+def _texts(db: Session, rows: Sequence[Any], known: dict[int, str]) -> None:
+    """Adds to `known` (key -> text) the routine and proof texts of a page's rows whose keys
+    it lacks, in one query by the id of one session per new key."""
+    wanted: dict[int, None] = {}
+    for r in rows:
+        for key in (r[ROUTINE], r[PROOF]):
+            if key is not None and key not in known:
+                known[key] = ""  # claimed: one session per key is enough (sessions are never
+                # deleted, so it is there for the next statement)
+                wanted[r[0]] = None
+    if not wanted:
+        return
+    s = TherapySession
+    found = db.connection().execute(
+        select(
+            _text_key(s.routine, True),
+            cast(s.routine, Text),
+            _text_key(s.proof, True),
+            cast(s.proof, Text),
+        ).where(s.id.in_(list(wanted)))
+    )
+    for routine_key, routine, proof_key, proof in found:
+        known[routine_key] = routine
+        known[proof_key] = proof
+
+
+def _row(
+    r: Any, extremes: Extremes | None, who: list[Cell], known: dict[int, str] | None
+) -> list[Cell]:
     # Unpacked by position (in `_page_query`'s order): much cheaper than a lookup by name.
     (sid, kind, _patient_id, _patient, therapist_id, full_name, username, machine_id, machine,
      routine_id, routine_version, routine_text, prescription_id, side, progress, created_at,
      started_at, ended_at, planned_duration_s, status, end_reason, pain_before, pain_after,
      holds, comfort_requests, _samples, proof, *_extremes) = r  # fmt: skip
+    if known is not None:  # keys of the texts (see `SessionRows.pages`)
+        routine_text = None if routine_text is None else known[routine_text]
+        proof = None if proof is None else known[proof]
     routine = _routine_facts(routine_text)
     angles: list[Cell] = [None] * len(MOVEMENTS)
     slots = _angle_slots(proof, side) if extremes is not None else None
@@ -347,6 +391,12 @@ def _row(r: Any, extremes: Extremes | None, who: list[Cell]) -> list[Cell]:
     ]
 
 
+def keyed_texts(database: Database) -> bool:
+    """Whether the pages carry hash keys of the routine and proof texts rather than the texts
+    (PostgreSQL; SQLite hands over a text it holds about as cheaply as a key)."""
+    return database.engine.dialect.name == "postgresql"
+
+
 @dataclass
 class SessionRows:
     """An iterator of the report's rows (lists of cells in `columns()` order), reading the
@@ -368,7 +418,12 @@ class SessionRows:
             last = db.scalar(select(func.max(TherapySession.id))) or 0
         after = 0
         deidentified = self.scope.filters.deidentified
-        query = _page_query(self.scope, last)
+        # On PostgreSQL the page carries hash keys of the routine and proof texts, and each
+        # distinct text is read once per export (the sessions of one program share them):
+        # for the year's 50,000 rows about 0.3 s less wall and 0.2 s less CPU of 3.6 and 2.7.
+        keyed = keyed_texts(self.database)
+        known: dict[int, str] = {}
+        query = _page_query(self.scope, last, keyed)
         while True:
             with self.database.unit_of_work() as db:
                 # Core rows straight from the connection: the ORM's row handling would cost
@@ -376,6 +431,8 @@ class SessionRows:
                 rows = db.connection().execute(query, {"after": after}).all()
                 if not rows:
                     return
+                if keyed:
+                    _texts(db, rows, known)
                 page = []
                 for r in rows:
                     stored = r[-4:]
@@ -388,7 +445,7 @@ class SessionRows:
                     who: list[Cell] = (
                         [pseudonym(self.pseudonym_key, r[2])] if deidentified else [r[2], r[3]]
                     )
-                    page.append(_row(r, extremes, who))
+                    page.append(_row(r, extremes, who, known if keyed else None))
             self.count += len(page)
             after = rows[-1].id
             yield page
