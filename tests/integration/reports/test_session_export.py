@@ -438,16 +438,19 @@ def test_the_export_reads_a_page_in_one_query_and_never_the_program_or_the_trace
 def test_the_csv_is_the_same_byte_for_byte_whether_the_pages_carry_texts_or_their_keys(
     clinic: Clinic, db: Database, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    if not session_rows.keyed_texts(db):
-        pytest.skip("the pages carry the texts themselves on this database")
+    # SQLite has no cheap hash: its pages always carry the texts, so there it is the small
+    # pages alone that are checked (every session, once).
+    keyings = (False, True) if session_rows.keyed_texts(db) else (False,)
+    assert len(keyings) == 2 or db.engine.dialect.name == "sqlite"
     # Small pages: the texts read for the first page serve the later ones.
     monkeypatch.setattr(session_rows, "PAGE_ROWS", 2)
     bodies = {}
-    for keyed in (False, True):
+    for keyed in keyings:
         monkeypatch.setattr(session_rows, "keyed_texts", lambda _db, keyed=keyed: keyed)
         for deidentified in ("false", "true"):
             response = export(clinic.admin, deidentified=deidentified)
             assert len(read_csv(response)) == len(clinic.session_ids)
             bodies[keyed, deidentified] = response.content
-    assert bodies[True, "false"] == bodies[False, "false"]
-    assert bodies[True, "true"] == bodies[False, "true"]
+    if True in keyings:
+        assert bodies[True, "false"] == bodies[False, "false"]
+        assert bodies[True, "true"] == bodies[False, "true"]
