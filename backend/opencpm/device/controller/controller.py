@@ -71,6 +71,7 @@ from ..errors import (
     TransportError,
 )
 from ..events import (
+    AlarmEvent,
     ControllerState,
     DeviceEvent,
     MessageEvent,
@@ -288,7 +289,7 @@ class Controller:
                         self._state.update("stopping")
                 except NotConnected:
                     wait_for_jog = False
-                self._runs.halt(Outcome.STOPPED, "the controller was closed", time.monotonic())
+                self._halt_run_locked(Outcome.STOPPED, "the controller was closed")
         if wait_for_jog:
             self._finish_jog_cancel_before_close()
         if self._waits_allowed():
@@ -802,6 +803,12 @@ class Controller:
         self._runs.start(stream, max_feed_override)
         self._state.update(f"running {stream.label or 'program'}")
         self._pump_locked()
+
+    def _halt_run_locked(
+        self, outcome: Outcome, reason: str, alarm: AlarmEvent | None = None
+    ) -> None:
+        """End the run under way (if any) with `outcome`; nothing more of it is sent."""
+        self._runs.halt(outcome, reason, time.monotonic(), alarm)
 
     # ---- jog internals ---------------------------------------------------------------------
 
