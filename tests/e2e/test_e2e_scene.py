@@ -175,8 +175,14 @@ def test_jog_view_mirrors_the_machine_and_shows_the_direction(
         page.mouse.up()
     expect(page.get_by_test_id("machine-state")).to_have_text("Idle")
     stopped = sim.position[1]
+
+    # The mirror glides to the last report over up to half a second: being within 0.03 mm of
+    # it does not mean the glide is over, so wait for the frame that ends it.
+    def settled_at_the_stop(data: dict[str, str]) -> bool:
+        return abs(float(data["mirrorY"]) - stopped) < 0.03 and data["mirrorGliding"] == "false"
+
     wait_until(
-        lambda: abs(float(host_data(page)["mirrorY"]) - stopped) < 0.03,
+        lambda: settled_at_the_stop(host_data(page)),
         5,
         "the mirror ends where the machine stopped",
     )

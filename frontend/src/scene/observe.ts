@@ -7,6 +7,8 @@
  *   data-preview-time     preview: playback time drawn (s, 3 decimals); -duration, -playing
  *   data-mirror-x/-y      the carriage position drawn (mm, 2 decimals), every mode
  *   data-mirror-live      "true" once a live status report has been drawn
+ *   data-mirror-gliding   "true" while the live mirror still glides towards the newest
+ *                         report (more frames follow); "false" once it has drawn that report
  *   data-scene-geometries / -textures / -programs   the renderer's counts (renderer.info)
  *
  * Depths (mm in front of the table's plane) at which the overlays are drawn, too.
@@ -24,6 +26,7 @@ export const PUBLISHED = [
   "mirrorX",
   "mirrorY",
   "mirrorLive",
+  "mirrorGliding",
   "previewTime",
   "previewDuration",
   "previewPlaying",
@@ -38,6 +41,8 @@ export interface FrameFacts {
   preview: { time: number; duration: number; playing: boolean } | null;
   info: WebGLInfo;
   hasLive: boolean;
+  /** Live mirror: the drawn pose still moves, another frame follows. */
+  gliding: boolean;
 }
 
 export function publishFrame(host: HTMLElement, facts: FrameFacts): void {
@@ -47,6 +52,7 @@ export function publishFrame(host: HTMLElement, facts: FrameFacts): void {
   set(d, "mirrorX", facts.pose.x.toFixed(2));
   set(d, "mirrorY", facts.pose.y.toFixed(2));
   set(d, "mirrorLive", String(facts.hasLive));
+  set(d, "mirrorGliding", String(facts.gliding));
   if (facts.preview) {
     set(d, "previewTime", facts.preview.time.toFixed(3));
     set(d, "previewDuration", facts.preview.duration.toFixed(3));

@@ -362,6 +362,7 @@ export class MachineScene implements SceneHandle {
       preview,
       info: this.renderer.info,
       hasLive: this.lastFrame !== null,
+      gliding: !preview && animating,
     });
     if (preview) this.reportTime(preview, now);
     if (animating) this.invalidate();
