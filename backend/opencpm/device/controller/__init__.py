@@ -3,7 +3,9 @@
 Callers (the machine manager, the CLI, tests) import from here; the modules are the inside:
 
     controller.py   the Controller: lock, I/O thread, events, the public commands (check, then
-                    delegate), line handling and state derivation
+                    delegate), line handling
+    state.py        derive_state (the ControllerState from the parts, a pure function) and
+                    MachineState (the state last derived, the hold reason, StateChanged)
     link.py         Link: the link up or not, every write, GRBL gone silent
     polling.py      StatusPoller: one `?` outstanding; the one API for "a report requested
                     after X"

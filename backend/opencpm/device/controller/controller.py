@@ -98,7 +98,6 @@ from ..events import (
     Outcome,
     ProgramFinished,
     Reconnecting,
-    StateChanged,
 )
 from ..motion_ahead import gate_factory, machine_time_factor
 from ..streamer import DEFAULT_RX_SIZE, LineChannel, ProgramStream, StreamTag
@@ -121,6 +120,7 @@ from .polling import StatusPoller
 from .reported import Reported
 from .running import LineGate, Runs, feed_override_bytes
 from .snapshot import ControllerSnapshot, PositionReport, controller_snapshot, status_event
+from .state import MachineState
 from .stopping import MotionStops, StopSequence
 
 S = ControllerState
@@ -217,9 +217,7 @@ class Controller:
 
         # machine state
         self._grbl = Reported(self._emit_locked)  # what GRBL last said
-        self._state = S.DISCONNECTED
         self._trust = Trust(self._emit_locked)
-        self._hold_reason = ""
 
         self._stops = StopSequence(self._write_locked, self._poller)
 
@@ -252,6 +250,9 @@ class Controller:
             ),
         )
         self._motion = MotionStops(self._stops, self._jogs, self._runs)
+        self._state = MachineState(
+            self._emit_locked, self._link, self._grbl, self._stops, self._runs, self._jogs
+        )
 
     # =========================================================================================
     # lifecycle and observation
@@ -266,7 +267,7 @@ class Controller:
             self._thread = threading.Thread(
                 target=self._main, name=f"grbl-{self.name}", daemon=True
             )
-            self._set_state_locked(S.CONNECTING, "starting")
+            self._state.set(S.CONNECTING, "starting")
         self._thread.start()
 
     def close(self) -> None:
@@ -286,12 +287,12 @@ class Controller:
                         time.monotonic(),
                         self._grbl.state,
                         self._grbl.substate,
-                        stuck=self._state in (S.ALARM, S.CONNECTING),
+                        stuck=self._state.current in (S.ALARM, S.CONNECTING),
                         # The reset fallback (no Hold:0 in time) must still fit in the wait.
                         timeout_s=CLOSE_STOP_WAIT_S - 1.0,
                     )
                     if self._stops.stopping:
-                        self._update_state_locked("stopping")
+                        self._state.update("stopping")
                 except NotConnected:
                     wait_for_jog = False
                 self._halt_run_locked(Outcome.STOPPED, "the controller was closed")
@@ -307,7 +308,7 @@ class Controller:
             self._transport.close()
             self._thread = None
             self._link.up = False
-            self._set_state_locked(S.DISCONNECTED, "closed")
+            self._state.set(S.DISCONNECTED, "closed")
         self._dispatch()
 
     def wait_stopped(self, timeout: float) -> bool:
@@ -386,8 +387,8 @@ class Controller:
             return controller_snapshot(
                 name=self.name,
                 port=self.port_url,
-                state=self._state,
-                hold_reason=self._hold_reason,
+                state=self._state.current,
+                hold_reason=self._state.hold_reason,
                 allowed_box=self.allowed_box(),
                 moving=self._motion_active_locked(),
                 link=self._link,
@@ -478,15 +479,17 @@ class Controller:
         with self._lock:
             self._require_connected()
             moving = self._motion_active_locked()
-            if self._state not in (S.RUNNING, S.JOGGING, S.HOLDING) and not moving:
-                raise InvalidState(f"nothing to hold: the machine is {self._state.value}")
-            self._hold_reason = reason or "operator hold"
+            if self._state.current not in (S.RUNNING, S.JOGGING, S.HOLDING) and not moving:
+                raise InvalidState(f"nothing to hold: the machine is {self._state.current.value}")
+            self._state.hold_reason = reason or "operator hold"
             self._motion.hold(
                 time.monotonic(), self._grbl.state, self._grbl.substate, silent=self._link.silent
             )
-            self._emit_locked(MessageEvent(text=f"hold: {self._hold_reason}", level="warning"))
+            self._emit_locked(
+                MessageEvent(text=f"hold: {self._state.hold_reason}", level="warning")
+            )
             self._poll_now_locked()
-            self._update_state_locked(self._hold_reason)
+            self._state.update(self._state.hold_reason)
         self._dispatch_if_idle_thread()
 
     def _motion_active_locked(self) -> bool:
@@ -499,18 +502,18 @@ class Controller:
             self._require_connected()
             if self._stops.error_stop:
                 raise StoppedOnError("the program stopped on an error; only stop is possible")
-            if self._state is not S.HOLDING and self._state is not S.DOOR:
-                raise InvalidState(f"nothing to resume: the machine is {self._state.value}")
+            if self._state.current is not S.HOLDING and self._state.current is not S.DOOR:
+                raise InvalidState(f"nothing to resume: the machine is {self._state.current.value}")
             if self._stops.busy:
                 raise InvalidState("the machine is stopping")
             if self._grbl.state in (G.HOLD, G.DOOR) or self._stops.hold_sent:
                 self._stops.cycle_start()
             if (run := self._runs.current) is not None:
                 run.stream.paused = False
-            self._hold_reason = ""
+            self._state.hold_reason = ""
             self._poll_now_locked()
             self._pump_locked()
-            self._update_state_locked("resumed")
+            self._state.update("resumed")
         self._dispatch_if_idle_thread()
 
     def stop(self) -> None:
@@ -518,9 +521,10 @@ class Controller:
         Returns at once; the run ends with outcome `stopped`."""
         with self._lock:
             self._require_connected()
-            if self._state in (S.ALARM, S.CONNECTING):
+            if self._state.current in (S.ALARM, S.CONNECTING):
                 raise InvalidState(
-                    f"cannot stop cleanly in {self._state.value}: use unlock or emergency stop"
+                    f"cannot stop cleanly in {self._state.current.value}: "
+                    "use unlock or emergency stop"
                 )
             if self._stops.waiting_for_hold or self._stops.expected_reset == "stop":
                 return  # a clean stop is already under way (e.g. the one after an error)
@@ -528,7 +532,7 @@ class Controller:
             self._motion.clean_stop(
                 time.monotonic(), "stopped by the operator", self._grbl.state, self._grbl.substate
             )
-            self._update_state_locked("stopping")
+            self._state.update("stopping")
         self._dispatch_if_idle_thread()
 
     def emergency_stop(self) -> None:
@@ -538,15 +542,15 @@ class Controller:
             self._require_connected()
             self._motion.emergency_stop(time.monotonic())
             self._emit_locked(MessageEvent(text="emergency stop", level="warning"))
-            self._update_state_locked("emergency stop")
+            self._state.update("emergency stop")
         self._dispatch_if_idle_thread()
 
     def unlock(self) -> None:
         """Clear an alarm (`$X`; after a critical alarm a soft reset first)."""
         with self._lock:
             self._require_connected()
-            if self._state in (S.RUNNING, S.JOGGING):
-                raise InvalidState(f"cannot unlock while {self._state.value}: stop first")
+            if self._state.current in (S.RUNNING, S.JOGGING):
+                raise InvalidState(f"cannot unlock while {self._state.current.value}: stop first")
             critical = self._grbl.critical_alarm
             if critical:
                 self._banner_seen.clear()
@@ -557,7 +561,7 @@ class Controller:
         self._command("$X", "unlock")
         with self._lock:
             self._grbl.unlocked()
-            self._update_state_locked("unlocked")
+            self._state.update("unlocked")
         self._dispatch_if_idle_thread()
         self._wait_fresh_status()
 
@@ -568,9 +572,9 @@ class Controller:
             self._wait_fresh_status(FRESH_STATUS_WAIT_S)  # not refused on a report from mid-move
         with self._lock:
             self._require_connected()
-            if self._state is not S.IDLE:
+            if self._state.current is not S.IDLE:
                 raise InvalidState(
-                    f"set the zero only while idle (the machine is {self._state.value})"
+                    f"set the zero only while idle (the machine is {self._state.current.value})"
                 )
         self._command("G10L20P1X0Y0", "set work zero")
         with self._lock:
@@ -584,7 +588,7 @@ class Controller:
         """The operator confirms the machine is where the controller thinks it is."""
         with self._lock:
             self._require_connected()
-            if self._state is S.ALARM:
+            if self._state.current is S.ALARM:
                 raise InvalidState("unlock the machine first")
             self._trust.restore_position()
             self._emit_locked(MessageEvent(text="position confirmed by the operator"))
@@ -656,7 +660,7 @@ class Controller:
                 work=(work[0], work[1]),
                 machine=(machine[0], machine[1]),
                 grbl_state=grbl,
-                state=self._state,
+                state=self._state.current,
                 moving=self._motion_active_locked(),
             )
 
@@ -683,10 +687,10 @@ class Controller:
         self._confirm_jog_base()
         with self._lock:
             self._require_jog_allowed(continuous=False)
-            self._hold_reason = ""
+            self._state.hold_reason = ""
             request = self._jogs.step(self._jogs.base(self._grbl.state is G.JOG), dx, dy, feed)
             if request.line is not None:
-                self._update_state_locked("jog")
+                self._state.update("jog")
         self._dispatch_if_idle_thread()
         return request
 
@@ -702,14 +706,14 @@ class Controller:
         self._confirm_jog_base()
         with self._lock:
             self._require_jog_allowed(continuous=True)
-            self._hold_reason = ""
+            self._state.hold_reason = ""
             self._jogs.start(
                 self._jogs.base(self._grbl.state is G.JOG),
                 (dir_x / norm, dir_y / norm),
                 feed,
                 time.monotonic() + self.jog_keepalive_s,
             )
-            self._update_state_locked("jog")
+            self._state.update("jog")
         self._dispatch_if_idle_thread()
 
     def jog_continue(self) -> None:
@@ -730,23 +734,23 @@ class Controller:
     # =========================================================================================
 
     def _require_connected(self) -> None:
-        self._link.require(self._state.value)
+        self._link.require(self._state.current.value)
 
     def _require_ready_to_move(self, what: str) -> None:
         self._require_connected()
-        if self._state is not S.IDLE:
-            raise InvalidState(f"cannot {what}: the machine is {self._state.value}")
+        if self._state.current is not S.IDLE:
+            raise InvalidState(f"cannot {what}: the machine is {self._state.current.value}")
         self._trust.require_settings(what)
         self._trust.require_position(what)
 
     def _require_jog_allowed(self, *, continuous: bool) -> None:
         self._require_connected()
         self._trust.require_settings("jog")
-        if self._state is S.JOGGING:
+        if self._state.current is S.JOGGING:
             self._jogs.require_another(continuous=continuous)
             return
-        if self._state is not S.IDLE:
-            raise InvalidState(f"cannot jog: the machine is {self._state.value}")
+        if self._state.current is not S.IDLE:
+            raise InvalidState(f"cannot jog: the machine is {self._state.current.value}")
 
     def _waits_allowed(self) -> bool:
         return threading.current_thread() is not self._thread
@@ -819,7 +823,7 @@ class Controller:
     def _begin_error_stop_locked(self, reason: str) -> None:
         """The clean stop after a mid-stream error (stopping.py): position kept, no alarm;
         resume refused meanwhile."""
-        self._hold_reason = f"{reason}: stopping"
+        self._state.hold_reason = f"{reason}: stopping"
         self._stops.stop_after_error(time.monotonic(), in_alarm=self._grbl.state is G.ALARM)
 
     def _poll_now_locked(self, force: bool = False) -> int:
@@ -828,10 +832,10 @@ class Controller:
         return self._poller.request(time.monotonic(), force=force)
 
     def _start_run_locked(self, stream: ProgramStream, max_feed_override: int = 100) -> None:
-        self._hold_reason = ""
+        self._state.hold_reason = ""
         self._stops.error_stop = False
         self._runs.start(stream, max_feed_override)
-        self._update_state_locked(f"running {stream.label or 'program'}")
+        self._state.update(f"running {stream.label or 'program'}")
         self._pump_locked()
 
     def _halt_run_locked(
@@ -895,41 +899,6 @@ class Controller:
         if self._thread is None or self._thread is threading.current_thread():
             self._dispatch()
 
-    def _derive_state(self) -> ControllerState:
-        if self._link.connecting:
-            return S.CONNECTING
-        if not self._link.up:
-            return S.DISCONNECTED
-        if self._link.silent:
-            return S.ERROR
-        g = self._grbl.state
-        if g is G.ALARM:
-            return S.ALARM
-        if g is G.DOOR:
-            return S.DOOR
-        if g is G.HOLD:
-            return S.HOLDING
-        if self._stops.stopping:
-            return S.HOLDING  # stopping: reports may still lag behind the hold/reset we sent
-        if g is G.JOG:
-            return S.JOGGING
-        if g in (G.RUN, G.HOME):
-            return S.RUNNING
-        run = self._runs.current
-        if run is not None:
-            return S.HOLDING if run.stream.paused else S.RUNNING
-        if self._jog_active_locked():
-            return S.JOGGING
-        return S.IDLE
-
-    def _set_state_locked(self, new: ControllerState, reason: str) -> None:
-        if new is not self._state:
-            old, self._state = self._state, new
-            self._emit_locked(StateChanged(old=old, new=new, reason=reason))
-
-    def _update_state_locked(self, reason: str = "") -> None:
-        self._set_state_locked(self._derive_state(), reason)
-
     # =========================================================================================
     # the I/O thread
     # =========================================================================================
@@ -957,9 +926,7 @@ class Controller:
                 break
         with self._lock:
             self._link.connecting = False
-            self._set_state_locked(
-                S.DISCONNECTED, "closed" if self._closing.is_set() else "gave up"
-            )
+            self._state.set(S.DISCONNECTED, "closed" if self._closing.is_set() else "gave up")
         self._dispatch()
 
     def _read_and_handle(self) -> None:
@@ -976,7 +943,7 @@ class Controller:
         """Open the port and run the handshake (handshake.py) until GRBL may be commanded."""
         with self._lock:
             self._link.opening()
-            self._set_state_locked(S.CONNECTING, "connecting")
+            self._state.set(S.CONNECTING, "connecting")
             self._transport.open()
             self._channel.clear()
             self._grbl.connecting()
@@ -1004,7 +971,7 @@ class Controller:
             if self._grbl.state is G.ALARM:
                 self._trust.lose_position("the controller started in alarm", announce=False)
             self._connection.established(handshake.firmware, self.port_url)
-            self._update_state_locked("connected")
+            self._state.update("connected")
         self._connected_event.set()
         self._dispatch()
 
@@ -1027,15 +994,15 @@ class Controller:
                     MessageEvent(text="the controller is not answering", level="warning")
                 )
                 self._jogs.on_silence(self._grbl.state is G.JOG)
-            self._update_state_locked(
+            self._state.update(
                 "controller not answering" if silent else "controller answering again"
             )
         if self._jogs.expire(now):
-            self._hold_reason = (
+            self._state.hold_reason = (
                 f"hold-to-run jog expired: no keep-alive for {self.jog_keepalive_s:g} s"
             )
-            self._emit_locked(MessageEvent(text=self._hold_reason, level="warning"))
-            self._update_state_locked(self._hold_reason)
+            self._emit_locked(MessageEvent(text=self._state.hold_reason, level="warning"))
+            self._state.update(self._state.hold_reason)
         if self._stops.tick(now):
             self._emit_locked(
                 MessageEvent(text="hold did not complete: resetting", level="warning")
@@ -1064,7 +1031,7 @@ class Controller:
             self._grbl.link_lost()
             if had_link:
                 self._emit_locked(Disconnected(reason=reason))
-            self._set_state_locked(S.DISCONNECTED, reason)
+            self._state.set(S.DISCONNECTED, reason)
 
     def _fail_in_flight_locked(self, why: str) -> None:
         LineCommands.lines_lost(self._channel.clear(), why)
@@ -1093,7 +1060,7 @@ class Controller:
                     text=f"unrecognised line from the controller: {message.raw!r}", level="warning"
                 )
             )
-        self._update_state_locked()
+        self._state.update()
 
     def _on_answer(self, message: p.Ok | p.Error) -> None:
         entry = self._channel.answered()
@@ -1146,7 +1113,7 @@ class Controller:
         self._runs.on_status(status, now)
         self._jogs.on_report(status.state is G.JOG, status, now)
         if tracked is not None and self._link.up:
-            state = self._derive_state()
+            state = self._state.derive()
             self._emit_locked(status_event(state, status, tracked, self._grbl.overrides))
         if asked_at is not None and self._lost_answers.lost(
             status,
@@ -1188,7 +1155,7 @@ class Controller:
         self._grbl.on_banner()
         self._poller.reset()
         self._jogs.forget()
-        self._hold_reason = ""
+        self._state.hold_reason = ""
         self._banner_seen.set()
         self._connection.on_banner(time.monotonic())
         if expected is None and self._link.up:
