@@ -3,7 +3,9 @@
 Callers (the machine manager, the CLI, tests) import from here; the modules are the inside:
 
     controller.py   the Controller: lock, I/O thread, events, the public commands (check, then
-                    delegate), line handling
+                    delegate)
+    receiving.py    Receiver: one received line folded into the parts (answers, reports,
+                    alarms, resets) and what it announces
     state.py        derive_state (the ControllerState from the parts, a pure function) and
                     MachineState (the state last derived, the hold reason, StateChanged)
     link.py         Link: the link up or not, every write, GRBL gone silent

@@ -100,26 +100,25 @@ from ..events import (
     Reconnecting,
 )
 from ..motion_ahead import gate_factory, machine_time_factor
-from ..streamer import DEFAULT_RX_SIZE, LineChannel, ProgramStream, StreamTag
+from ..streamer import DEFAULT_RX_SIZE, LineChannel, ProgramStream
 from ..transport import DEFAULT_BAUD, Transport
 from .connection import Connection
 from .guards import (
-    POSITION_LOST_ALARMS,
     Trust,
     default_allowed_box,
     half_step,
     require_at_start,
     require_inside,
 )
-from .handshake import RESET_BANNER_WAIT_S, HandshakeLine
-from .jogging import JogBound, JogLine, JogPump, JogRequest, capped_feed
-from .line_commands import CommandLine, LineCommands
+from .handshake import RESET_BANNER_WAIT_S
+from .jogging import JogBound, JogPump, JogRequest, capped_feed
+from .line_commands import LineCommands
 from .link import Link
-from .lost_answers import LostAnswerWatch
 from .polling import StatusPoller
+from .receiving import Receiver, pump
 from .reported import Reported
 from .running import LineGate, Runs, feed_override_bytes
-from .snapshot import ControllerSnapshot, PositionReport, controller_snapshot, status_event
+from .snapshot import ControllerSnapshot, PositionReport, controller_snapshot
 from .state import MachineState
 from .stopping import MotionStops, StopSequence
 
@@ -202,7 +201,6 @@ class Controller:
 
         # link and firmware
         self._channel = LineChannel(DEFAULT_RX_SIZE)
-        self._lost_answers = LostAnswerWatch(self._channel)
         self._commands = LineCommands(self._channel, self._write_locked)
         self._banner_seen = threading.Event()  # for unlock(): its reset's banner came back
         self._poller = StatusPoller(self._write_locked, self.poll_interval)
@@ -252,6 +250,20 @@ class Controller:
         self._motion = MotionStops(self._stops, self._jogs, self._runs)
         self._state = MachineState(
             self._emit_locked, self._link, self._grbl, self._stops, self._runs, self._jogs
+        )
+        self._receiver = Receiver(
+            link=self._link,
+            channel=self._channel,
+            poller=self._poller,
+            grbl=self._grbl,
+            trust=self._trust,
+            stops=self._stops,
+            runs=self._runs,
+            jogs=self._jogs,
+            connection=self._connection,
+            state=self._state,
+            emit=self._emit_locked,
+            on_reset=self._banner_seen.set,
         )
 
     # =========================================================================================
@@ -820,12 +832,6 @@ class Controller:
     def _write_locked(self, data: bytes) -> None:
         self._link.write(data)
 
-    def _begin_error_stop_locked(self, reason: str) -> None:
-        """The clean stop after a mid-stream error (stopping.py): position kept, no alarm;
-        resume refused meanwhile."""
-        self._state.hold_reason = f"{reason}: stopping"
-        self._stops.stop_after_error(time.monotonic(), in_alarm=self._grbl.state is G.ALARM)
-
     def _poll_now_locked(self, force: bool = False) -> int:
         """Ask for a status report now (polling.py): `force`, a report to a `?` sent from now
         on (a report to a `?` sent before a hold must not count as showing the hold)."""
@@ -936,7 +942,7 @@ class Controller:
             if lines:
                 self._link.received(now)
             for text in lines:
-                self._handle_line(text, now)
+                self._receiver.handle(p.parse_line(text), now)
             self._link.raise_if_broken()
 
     def _connect(self) -> None:
@@ -1010,9 +1016,7 @@ class Controller:
         self._pump_locked()
 
     def _pump_locked(self) -> None:
-        if self._link.up:
-            self._runs.pump(time.monotonic())
-        self._jogs.pump()
+        pump(self._link, self._runs, self._jogs, time.monotonic())
 
     def _on_link_lost(self, reason: str) -> None:
         with self._lock:
@@ -1021,7 +1025,7 @@ class Controller:
             had_link = self._link.lost(reason)
             self._transport.disconnect()
             self._connected_event.clear()
-            self._fail_in_flight_locked("the link to the controller was lost")
+            self._receiver.fail_in_flight("the link to the controller was lost")
             self._halt_run_locked(Outcome.DISCONNECTED, f"link lost: {reason}")
             self._jogs.forget()
             self._stops.on_link_lost()
@@ -1032,147 +1036,6 @@ class Controller:
             if had_link:
                 self._emit_locked(Disconnected(reason=reason))
             self._state.set(S.DISCONNECTED, reason)
-
-    def _fail_in_flight_locked(self, why: str) -> None:
-        LineCommands.lines_lost(self._channel.clear(), why)
-        self._connection.lines_lost(why)
-        self._jogs.lines_lost()
-
-    # ---- one received line -----------------------------------------------------------------
-
-    def _handle_line(self, text: str, now: float) -> None:
-        message = p.parse_line(text)
-        self._connection.collect(message)
-        if isinstance(message, (p.Ok, p.Error)):
-            self._on_answer(message)
-        elif isinstance(message, p.Status):
-            self._on_status(message, now)
-        elif isinstance(message, p.Alarm):
-            self._on_alarm(message)
-        elif isinstance(message, p.Banner):
-            self._on_banner(message)
-        elif isinstance(message, p.Feedback):
-            self._grbl.on_feedback(message.text)
-            self._emit_locked(MessageEvent(text=message.text, level="feedback"))
-        elif isinstance(message, p.Unknown) and message.raw.strip():
-            self._emit_locked(
-                MessageEvent(
-                    text=f"unrecognised line from the controller: {message.raw!r}", level="warning"
-                )
-            )
-        self._state.update()
-
-    def _on_answer(self, message: p.Ok | p.Error) -> None:
-        entry = self._channel.answered()
-        ok = isinstance(message, p.Ok)
-        code = None if isinstance(message, p.Ok) else message.code
-        if entry is None:
-            return  # a stray answer (e.g. to a line lost in a reset): nothing waits for it
-        tag = entry.tag
-        if isinstance(tag, StreamTag):
-            self._on_stream_answer(tag, ok, code, entry.text)
-        elif isinstance(tag, JogLine):
-            if not ok:
-                self._grbl.error(code, entry.text)
-            self._jogs.on_answer(tag, ok, time.monotonic())
-        elif isinstance(tag, HandshakeLine):
-            if not ok:
-                self._grbl.error(code, entry.text)
-            self._connection.on_answer(tag, ok, code, time.monotonic())
-        elif isinstance(tag, CommandLine):
-            if not ok:
-                self._grbl.error(code, entry.text)
-            tag.answered(ok, code)
-
-    def _on_stream_answer(self, tag: StreamTag, ok: bool, code: int | None, text: str) -> None:
-        now = time.monotonic()
-        answer = self._runs.on_answer(tag, ok, code, now)
-        if answer is None:
-            return  # a line of a run that has already ended
-        if answer.error is not None:
-            err = answer.error
-            self._grbl.error(err.code, text, line=err.line)
-            # Lines after the failed one may already be in GRBL's RX buffer or planner; none
-            # of them may ever run. Whatever the last report said (it may be a stale Idle with
-            # the planner still moving), complete the clean stop at once: hold, Hold:0, reset.
-            self._begin_error_stop_locked(f"error on line {err.line}")
-            self._runs.finish(Outcome.ERROR, tag.stream.halt_reason, now)
-        elif answer.completed:
-            self._poll_now_locked()
-            self._runs.finish(Outcome.COMPLETED, "completed", now)
-        else:
-            self._pump_locked()
-
-    def _on_status(self, status: p.Status, now: float) -> None:
-        answered = self._poller.on_report()
-        asked_at = answered.asked_at
-        tracked = self._grbl.on_status(status)
-        self._connection.on_report()
-        # A clean stop resets only once a report asked for after the hold shows it complete.
-        self._stops.on_report(status)
-        self._runs.on_status(status, now)
-        self._jogs.on_report(status.state is G.JOG, status, now)
-        if tracked is not None and self._link.up:
-            state = self._state.derive()
-            self._emit_locked(status_event(state, status, tracked, self._grbl.overrides))
-        if asked_at is not None and self._lost_answers.lost(
-            status,
-            asked_at=asked_at,
-            last_line_write=self._link.last_line_write,
-            planner_blocks=self._connection.planner_blocks,
-            now=now,
-        ):
-            self._recover_lost_answers()
-        if self._link.up:
-            self._poller.send_queued(now)
-
-    def _recover_lost_answers(self) -> None:
-        count = self._channel.count
-        lost_run = any(isinstance(e.tag, StreamTag) for e in self._channel.in_flight())
-        self._lost_answers.reset()
-        self._fail_in_flight_locked("its answer was lost")
-        reason = f"the controller's answer to {count} line(s) was lost on the wire (line noise?)"
-        self._emit_locked(MessageEvent(text=reason, level="warning"))
-        if lost_run:
-            # An `ok` or an `error:N`? Nobody can tell now: the run cannot be called complete.
-            self._halt_run_locked(Outcome.ERROR, reason + "; the run cannot be verified")
-
-    def _on_alarm(self, alarm: p.Alarm) -> None:
-        event = self._grbl.on_alarm(alarm)
-        if alarm.code in POSITION_LOST_ALARMS:
-            self._trust.lose_position(f"ALARM:{alarm.code}: {alarm.meaning}")
-        emergency = self._stops.expected_reset == "emergency"
-        outcome = Outcome.EMERGENCY_STOPPED if emergency else Outcome.ALARM
-        self._halt_run_locked(outcome, f"ALARM:{alarm.code}: {alarm.meaning}", event)
-        self._jogs.drop()
-        self._stops.on_alarm()
-
-    def _on_banner(self, banner: p.Banner) -> None:
-        expected = self._stops.on_banner()
-        was_moving = self._grbl.moving
-        running = self._runs.active
-        self._fail_in_flight_locked("the controller reset")
-        self._grbl.on_banner()
-        self._poller.reset()
-        self._jogs.forget()
-        self._state.hold_reason = ""
-        self._banner_seen.set()
-        self._connection.on_banner(time.monotonic())
-        if expected is None and self._link.up:
-            # Nobody asked for this reset (power glitch, watchdog, another program): the
-            # stream stops for good, and a reset that interrupted motion loses the position.
-            self._emit_locked(
-                MessageEvent(text="the controller reset unexpectedly", level="warning")
-            )
-            if was_moving or running:
-                self._trust.lose_position("the controller reset during motion")
-            self._halt_run_locked(Outcome.RESET, "the controller reset during the run")
-        elif expected == "stop":
-            self._halt_run_locked(Outcome.STOPPED, "stopped by the operator")
-        elif expected == "emergency":
-            self._halt_run_locked(Outcome.EMERGENCY_STOPPED, "emergency stop")
-        if self._link.up:
-            self._poller.request(time.monotonic())
 
 
 # ---- helpers ----------------------------------------------------------------------------------
