@@ -33,38 +33,19 @@ message and changes nothing. Commands that need GRBL's answer (unlock, set_work_
 caller until it arrives (a few ms), except when called from an event callback, where they
 return without waiting.
 
-How it works. One I/O thread per machine reads the port, parses each line (protocol.py),
-folds it into the state under a lock (what GRBL last said: reported.py), and runs the
-timers: the status poll (polling.py), the run's pump (running.py over streamer.py's character
-counting), the jog pump (jogging.py) and the stop sequences (stopping.py); at connect, the
-handshake (handshake.py), kept with what it learnt by connection.py; every write and the
-silence watch go through the link (link.py). Those are plain objects called under the lock;
-this class owns the lock, the thread, the events and the checks. Commands from other
-threads write to the port directly under the same lock, so a hold or an emergency stop goes
-out at once. Events are queued under the lock and delivered by the I/O thread, in order,
-outside the lock.
+How it works. One I/O thread per machine reads the port, hands each line to the receiver
+(receiving.py), and runs the timers and the connect handshake; the parts it drives are plain
+objects called under one lock (the package docstring lists them). This class owns the lock,
+the thread, the events and the checks. Commands from other threads write to the port directly
+under the same lock, so a hold or an emergency stop goes out at once. Events are queued under
+the lock and delivered by the I/O thread, in order, outside the lock.
 
-Safety rules (docs/safety.md names, for each, where it is enforced and the test that shows it;
-docs/grbl.md#sender-bugs-these-rules-prevent the sender bugs they prevent). Besides those of
-the parts, this module keeps the ones that span them:
-- After a link loss the run ends `disconnected` and is never resumed; on reconnect the
-  handshake's soft reset stops whatever GRBL still had buffered. A reset that interrupted
-  motion, an alarm that loses steps, or a link lost while moving make the position untrusted
-  (guards.py): runs and go to zero are refused until the operator re-zeroes or confirms it.
-- Motion judged by where the machine is (a run from its proven start, go to zero from inside
-  the allowed box, a jog's base) is judged from a report requested by the command, never the
-  last one, which may predate the end of the previous move.
-- After `error:N` mid-stream the stop after an error runs by itself and `resume` is refused
-  ("only stop is possible"). A hold during a run goes out also when the last report said Idle
-  but lines of ours are in GRBL's buffer: they would start moving otherwise.
-- Jogs stay allowed while the position is untrusted (the operator jogs to the neutral position,
-  then re-zeroes) but not while a settings mismatch is unacknowledged; `hold()` during a jog
-  is the ghost-free jog cancel.
-- No byte from GRBL for `silence_timeout_s` -> state `error` ("not answering") until it
-  answers again; `hold()` then sends every stop byte without waiting for an answer, and
-  `snapshot().moving` tells the lease watchdog the machine may be moving.
-- `close()` never lets go of a moving machine: a run gets the clean stop (waited for, so the
-  planner is empty and GRBL idle when the port closes), a jog the ghost-free cancel.
+The safety rules this class keeps across its parts, each with where it is enforced and the test
+that shows it: docs/safety.md#link-loss-and-reconnect, docs/safety.md#fresh-status-reports,
+docs/safety.md#clean-stop, docs/safety.md#stop-after-an-error,
+docs/safety.md#untrusted-position, docs/safety.md#settings-mismatch,
+docs/safety.md#ghost-free-jog-cancel, docs/safety.md#controller-not-answering and
+docs/safety.md#shutdown; the sender bugs they prevent: docs/grbl.md#sender-bugs-these-rules-prevent.
 """
 
 from __future__ import annotations
