@@ -74,7 +74,6 @@ from ..events import (
     AlarmEvent,
     ControllerState,
     DeviceEvent,
-    Disconnected,
     MessageEvent,
     Outcome,
     ProgramFinished,
@@ -93,6 +92,7 @@ from .guards import (
 )
 from .handshake import RESET_BANNER_WAIT_S
 from .jogging import JogBound, JogPump, JogRequest, capped_feed
+from .lifecycle import Lifecycle
 from .line_commands import LineCommands
 from .link import Link
 from .polling import StatusPoller
@@ -245,6 +245,20 @@ class Controller:
             state=self._state,
             emit=self._emit_locked,
             on_reset=self._banner_seen.set,
+        )
+        self._lifecycle = Lifecycle(
+            link=self._link,
+            channel=self._channel,
+            poller=self._poller,
+            grbl=self._grbl,
+            trust=self._trust,
+            stops=self._stops,
+            runs=self._runs,
+            jogs=self._jogs,
+            connection=self._connection,
+            state=self._state,
+            emit=self._emit_locked,
+            jog_keepalive_s=jog_keepalive_s,
         )
 
     # =========================================================================================
@@ -929,16 +943,9 @@ class Controller:
     def _connect(self) -> None:
         """Open the port and run the handshake (handshake.py) until GRBL may be commanded."""
         with self._lock:
-            self._link.opening()
-            self._state.set(S.CONNECTING, "connecting")
+            self._lifecycle.opening()
             self._transport.open()
-            self._channel.clear()
-            self._grbl.connecting()
-            self._poller.reset()
-            self._stops.on_connect()
-            now = time.monotonic()
-            self._link.opened(now)
-            handshake = self._connection.begin(self._transport.resolved_port, now)
+            handshake = self._lifecycle.opened(self._transport.resolved_port, time.monotonic())
         self._dispatch()
         try:
             while not handshake.done:
@@ -952,13 +959,7 @@ class Controller:
             with self._lock:
                 self._connection.end()
         with self._lock:
-            self._trust.settings_seen(handshake.firmware.mismatch)
-            self._link.established(time.monotonic())
-            self._stops.expected_reset = None
-            if self._grbl.state is G.ALARM:
-                self._trust.lose_position("the controller started in alarm", announce=False)
-            self._connection.established(handshake.firmware, self.port_url)
-            self._state.update("connected")
+            self._lifecycle.established(handshake.firmware, self.port_url, time.monotonic())
         self._connected_event.set()
         self._dispatch()
 
@@ -966,60 +967,17 @@ class Controller:
         while not self._closing.is_set():
             self._read_and_handle()
             with self._lock:
-                self._tick(time.monotonic())
+                self._lifecycle.tick(time.monotonic())
             self._dispatch()
-
-    def _tick(self, now: float) -> None:
-        if not self._link.up:
-            return
-        # status polling: one request outstanding; a lost answer is retried after a while
-        self._poller.tick(now, retry=not self._grbl.critical_alarm)
-        if self._link.silence_changed(now, deaf=self._grbl.critical_alarm):
-            silent = self._link.silent
-            if silent:
-                self._emit_locked(
-                    MessageEvent(text="the controller is not answering", level="warning")
-                )
-                self._jogs.on_silence(self._grbl.state is G.JOG)
-            self._state.update(
-                "controller not answering" if silent else "controller answering again"
-            )
-        if self._jogs.expire(now):
-            self._state.hold_reason = (
-                f"hold-to-run jog expired: no keep-alive for {self.jog_keepalive_s:g} s"
-            )
-            self._emit_locked(MessageEvent(text=self._state.hold_reason, level="warning"))
-            self._state.update(self._state.hold_reason)
-        if self._stops.tick(now):
-            self._emit_locked(
-                MessageEvent(text="hold did not complete: resetting", level="warning")
-            )
-        self._pump_locked()
 
     def _pump_locked(self) -> None:
         pump(self._link, self._runs, self._jogs, time.monotonic())
 
     def _on_link_lost(self, reason: str) -> None:
         with self._lock:
-            # Moving, or held mid-move: a board that lost power with the link is back at zero.
-            was_moving = self._grbl.moving or self._grbl.state is G.HOLD or self._runs.active
-            had_link = self._link.lost(reason)
             self._transport.disconnect()
             self._connected_event.clear()
-            self._receiver.fail_in_flight("the link to the controller was lost")
-            self._halt_run_locked(Outcome.DISCONNECTED, f"link lost: {reason}")
-            self._jogs.forget()
-            self._stops.on_link_lost()
-            self._poller.reset()
-            if was_moving:
-                self._trust.lose_position("the link was lost while the machine was moving")
-            self._grbl.link_lost()
-            if had_link:
-                self._emit_locked(Disconnected(reason=reason))
-            self._state.set(S.DISCONNECTED, reason)
-
-
-# ---- helpers ----------------------------------------------------------------------------------
+            self._lifecycle.link_lost(reason, time.monotonic())
 
 
 __all__ = ["FRESH_STATUS_WAIT_S", "Controller"]
