@@ -4,6 +4,7 @@ no pty, no thread, no lock, no wall clock.
     parts = MachineParts(Rig())
     parts.link, .channel, .poller, .grbl, .trust, .stops, .runs, .jogs, .motion, .connection,
     parts.state                    the controller's parts, writing to the rig's simulator
+    parts.parts                    the same, as the Parts value the controller hands on
     parts.events                   every event they emitted, in order
     parts.connect()                the link up, as after a finished handshake
 """
@@ -16,6 +17,7 @@ from opencpm.device.controller.connection import Connection
 from opencpm.device.controller.guards import Trust, default_allowed_box
 from opencpm.device.controller.jogging import JogPump
 from opencpm.device.controller.link import Link
+from opencpm.device.controller.parts import Parts
 from opencpm.device.controller.polling import StatusPoller
 from opencpm.device.controller.reported import Reported
 from opencpm.device.controller.running import Runs
@@ -62,6 +64,19 @@ class MachineParts:
         )
         self.motion = MotionStops(self.stops, self.jogs, self.runs)
         self.state = MachineState(emit, self.link, self.grbl, self.stops, self.runs, self.jogs)
+        self.parts = Parts(
+            link=self.link,
+            channel=self.channel,
+            poller=self.poller,
+            grbl=self.grbl,
+            trust=self.trust,
+            stops=self.stops,
+            runs=self.runs,
+            jogs=self.jogs,
+            connection=self.connection,
+            state=self.state,
+            emit=emit,
+        )
 
     def connect(self) -> None:
         self.link.opening()

@@ -32,21 +32,8 @@ class Living(MachineParts):
 
     def __init__(self) -> None:
         super().__init__(Rig())
-        common = {
-            "link": self.link,
-            "channel": self.channel,
-            "poller": self.poller,
-            "grbl": self.grbl,
-            "trust": self.trust,
-            "stops": self.stops,
-            "runs": self.runs,
-            "jogs": self.jogs,
-            "connection": self.connection,
-            "state": self.state,
-            "emit": self.events.append,
-        }
-        self.receiver = Receiver(**common, on_reset=lambda: None)  # type: ignore[arg-type]
-        self.life = Lifecycle(**common, jog_keepalive_s=KEEPALIVE_S)  # type: ignore[arg-type]
+        self.receiver = Receiver(self.parts, on_reset=lambda: None)
+        self.life = Lifecycle(self.parts, jog_keepalive_s=KEEPALIVE_S)
         self.connect()
         self.turn()
 

@@ -34,20 +34,7 @@ class Receiving(MachineParts):
     def __init__(self, rig: Rig | None = None) -> None:
         super().__init__(rig or Rig())
         self.resets = 0
-        self.receiver = Receiver(
-            link=self.link,
-            channel=self.channel,
-            poller=self.poller,
-            grbl=self.grbl,
-            trust=self.trust,
-            stops=self.stops,
-            runs=self.runs,
-            jogs=self.jogs,
-            connection=self.connection,
-            state=self.state,
-            emit=self.events.append,
-            on_reset=self._reset_seen,
-        )
+        self.receiver = Receiver(self.parts, on_reset=self._reset_seen)
         self.connect()
         self.poller.request(self.rig.now)
         self.read()

@@ -5,6 +5,7 @@ stop shows `holding` while the last report still says Run."""
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 
 import pytest
@@ -100,3 +101,10 @@ def test_a_change_is_announced_once_and_the_same_state_not_at_all() -> None:
     (changed,) = parts.of_type(StateChanged)
     assert (changed.old, changed.new, changed.reason) == (S.DISCONNECTED, S.IDLE, "connected")
     assert parts.state.current is S.IDLE
+
+
+def test_the_parts_value_is_one_set_of_objects_that_cannot_be_swapped() -> None:
+    parts = MachineParts(Rig())
+    assert parts.parts.state is parts.state and parts.parts.link is parts.link
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        parts.parts.link = parts.link  # type: ignore[misc]

@@ -95,6 +95,7 @@ from .jogging import JogBound, JogPump, JogRequest, capped_feed
 from .lifecycle import Lifecycle
 from .line_commands import LineCommands
 from .link import Link
+from .parts import Parts
 from .polling import StatusPoller
 from .receiving import Receiver, pump
 from .reported import Reported
@@ -232,7 +233,7 @@ class Controller:
         self._state = MachineState(
             self._emit_locked, self._link, self._grbl, self._stops, self._runs, self._jogs
         )
-        self._receiver = Receiver(
+        parts = Parts(
             link=self._link,
             channel=self._channel,
             poller=self._poller,
@@ -244,22 +245,9 @@ class Controller:
             connection=self._connection,
             state=self._state,
             emit=self._emit_locked,
-            on_reset=self._banner_seen.set,
         )
-        self._lifecycle = Lifecycle(
-            link=self._link,
-            channel=self._channel,
-            poller=self._poller,
-            grbl=self._grbl,
-            trust=self._trust,
-            stops=self._stops,
-            runs=self._runs,
-            jogs=self._jogs,
-            connection=self._connection,
-            state=self._state,
-            emit=self._emit_locked,
-            jog_keepalive_s=jog_keepalive_s,
-        )
+        self._receiver = Receiver(parts, on_reset=self._banner_seen.set)
+        self._lifecycle = Lifecycle(parts, jog_keepalive_s=jog_keepalive_s)
 
     # =========================================================================================
     # lifecycle and observation

@@ -22,22 +22,11 @@ through the parts' `write(bytes)`, announcing through `emit(event)`.
 
 from __future__ import annotations
 
-from collections.abc import Callable
-
-from ..events import ControllerState, DeviceEvent, Disconnected, MessageEvent, Outcome
+from ..events import ControllerState, Disconnected, MessageEvent, Outcome
 from ..protocol import GrblState
-from ..streamer import LineChannel
-from .connection import Connection
-from .guards import Trust
 from .handshake import Firmware, Handshake
-from .jogging import JogPump
-from .link import Link
-from .polling import StatusPoller
+from .parts import Parts
 from .receiving import fail_in_flight, pump
-from .reported import Reported
-from .running import Runs
-from .state import MachineState
-from .stopping import StopSequence
 
 S = ControllerState
 G = GrblState
@@ -49,31 +38,14 @@ class Lifecycle:
 
     def __init__(
         self,
+        parts: Parts,
         *,
-        link: Link,
-        channel: LineChannel,
-        poller: StatusPoller,
-        grbl: Reported,
-        trust: Trust,
-        stops: StopSequence,
-        runs: Runs,
-        jogs: JogPump,
-        connection: Connection,
-        state: MachineState,
-        emit: Callable[[DeviceEvent], None],
         jog_keepalive_s: float,
     ) -> None:
-        self._link = link
-        self._channel = channel
-        self._poller = poller
-        self._grbl = grbl
-        self._trust = trust
-        self._stops = stops
-        self._runs = runs
-        self._jogs = jogs
-        self._connection = connection
-        self._state = state
-        self._emit = emit
+        self._link, self._channel, self._poller = parts.link, parts.channel, parts.poller
+        self._grbl, self._trust, self._stops = parts.grbl, parts.trust, parts.stops
+        self._runs, self._jogs, self._connection = parts.runs, parts.jogs, parts.connection
+        self._state, self._emit = parts.state, parts.emit
         self._jog_keepalive_s = jog_keepalive_s
 
     # ---- the connection ------------------------------------------------------------------------

@@ -32,21 +32,18 @@ from __future__ import annotations
 from collections.abc import Callable
 
 from .. import protocol as p
-from ..events import DeviceEvent, MessageEvent, Outcome
+from ..events import MessageEvent, Outcome
 from ..streamer import LineChannel, StreamTag
 from .connection import Connection
-from .guards import POSITION_LOST_ALARMS, Trust
+from .guards import POSITION_LOST_ALARMS
 from .handshake import HandshakeLine
 from .jogging import JogLine, JogPump
 from .line_commands import CommandLine, LineCommands
 from .link import Link
 from .lost_answers import LostAnswerWatch
-from .polling import StatusPoller
-from .reported import Reported
+from .parts import Parts
 from .running import Runs
 from .snapshot import status_event
-from .state import MachineState
-from .stopping import StopSequence
 
 G = p.GrblState
 
@@ -71,33 +68,15 @@ class Receiver:
 
     def __init__(
         self,
-        *,
-        link: Link,
-        channel: LineChannel,
-        poller: StatusPoller,
-        grbl: Reported,
-        trust: Trust,
-        stops: StopSequence,
-        runs: Runs,
-        jogs: JogPump,
-        connection: Connection,
-        state: MachineState,
-        emit: Callable[[DeviceEvent], None],
+        parts: Parts,
         on_reset: Callable[[], None],
     ) -> None:
-        self._link = link
-        self._channel = channel
-        self._poller = poller
-        self._grbl = grbl
-        self._trust = trust
-        self._stops = stops
-        self._runs = runs
-        self._jogs = jogs
-        self._connection = connection
-        self._state = state
-        self._emit = emit
+        self._link, self._channel, self._poller = parts.link, parts.channel, parts.poller
+        self._grbl, self._trust, self._stops = parts.grbl, parts.trust, parts.stops
+        self._runs, self._jogs, self._connection = parts.runs, parts.jogs, parts.connection
+        self._state, self._emit = parts.state, parts.emit
         self._on_reset = on_reset
-        self._lost_answers = LostAnswerWatch(channel)
+        self._lost_answers = LostAnswerWatch(parts.channel)
 
     def handle(self, message: p.GrblMessage, now: float) -> None:
         """One parsed line from GRBL, received at `now`."""
