@@ -17,8 +17,10 @@ from opencpm.device.controller.running import Runs
 from opencpm.device.controller.snapshot import (
     ControllerSnapshot,
     controller_snapshot,
+    position_report,
     status_event,
 )
+from opencpm.device.errors import PositionUntrusted
 from opencpm.device.events import ControllerState, DeviceEvent
 from opencpm.device.protocol import Status
 from opencpm.device.streamer import DEFAULT_RX_SIZE, LineChannel
@@ -139,3 +141,23 @@ def test_a_report_becomes_one_status_event_with_both_positions() -> None:
         status.rx_free,
         status.pins,
     )
+
+
+def test_a_position_report_needs_a_reported_position_and_keeps_what_it_said() -> None:
+    parts = Parts(Rig())
+    with pytest.raises(PositionUntrusted, match="no position reported yet"):
+        position_report(parts.grbl, ControllerState.IDLE, False)
+    parts.rig.write(b"G10L20P1X0Y0\nG1X-3Y2F600\n")
+    parts.rig.take()
+    parts.rig.advance(0.2)
+    parts.report()
+    moving = position_report(parts.grbl, ControllerState.RUNNING, True)
+    assert moving.grbl_state == "Run" and moving.state is ControllerState.RUNNING and moving.moving
+    parts.rig.advance(2.0)
+    parts.report()
+    report = position_report(parts.grbl, ControllerState.IDLE, False)
+    assert report.work == pytest.approx((-3.0, 2.0)) and report.machine == pytest.approx(
+        (-3.0, 2.0)
+    )
+    assert report.grbl_state == "Idle" and not report.moving
+    assert report.as_dict()["work"] == [-3.0, 2.0]

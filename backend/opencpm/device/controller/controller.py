@@ -100,7 +100,7 @@ from .polling import StatusPoller
 from .receiving import Receiver, pump
 from .reported import Reported
 from .running import LineGate, Runs, feed_override_bytes
-from .snapshot import ControllerSnapshot, PositionReport, controller_snapshot
+from .snapshot import ControllerSnapshot, PositionReport, controller_snapshot, position_report
 from .state import MachineState
 from .stopping import MotionStops, StopSequence
 
@@ -637,27 +637,13 @@ class Controller:
         with self._lock:
             self._require_connected()
             self._trust.require_settings("read the position")
-        if not self._wait_fresh_status(timeout):
-            with self._lock:
-                self._require_connected()
-            raise PositionUntrusted("cannot read the position: the machine did not report it")
+        reported = self._wait_fresh_status(timeout)
         with self._lock:
             self._require_connected()
+            if not reported:
+                raise PositionUntrusted("cannot read the position: the machine did not report it")
             self._trust.require_position("read the position")
-            work, machine, grbl = (
-                self._grbl.tracker.work,
-                self._grbl.tracker.machine,
-                self._grbl.text,
-            )
-            if work is None or machine is None or grbl is None:
-                raise PositionUntrusted("cannot read the position: no position reported yet")
-            return PositionReport(
-                work=(work[0], work[1]),
-                machine=(machine[0], machine[1]),
-                grbl_state=grbl,
-                state=self._state.current,
-                moving=self._motion_active_locked(),
-            )
+            return position_report(self._grbl, self._state.current, self._motion_active_locked())
 
     # ---- jogging ---------------------------------------------------------------------------
 

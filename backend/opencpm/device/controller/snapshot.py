@@ -1,7 +1,8 @@
 """What a controller reports about itself: the snapshot of one machine at one moment, the
 running program's progress in it, a position read from a fresh report, and each report as a
-StatusEvent. Data, and the two functions that build the snapshot and the StatusEvent from the
-controller's parts; the controller calls them under its lock, so each is consistent."""
+StatusEvent. Data, and the functions that build the snapshot, the PositionReport and the
+StatusEvent from the controller's parts; the controller calls them under its lock, so each is
+consistent."""
 
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ from typing import TYPE_CHECKING, Any
 
 from opencpm.motion.geometry import Box
 
+from ..errors import PositionUntrusted
 from ..events import (
     AlarmEvent,
     ControllerState,
@@ -114,6 +116,21 @@ class ControllerSnapshot:
         data["can_run"] = self.can_run
         data["settings"] = {str(k): v for k, v in self.settings.items()}
         return data
+
+
+def position_report(grbl: Reported, state: ControllerState, moving: bool) -> PositionReport:
+    """The PositionReport of GRBL's last report (the caller makes sure it is one requested
+    after the command began); PositionUntrusted while no report has given a position."""
+    work, machine, text = grbl.tracker.work, grbl.tracker.machine, grbl.text
+    if work is None or machine is None or text is None:
+        raise PositionUntrusted("cannot read the position: no position reported yet")
+    return PositionReport(
+        work=(work[0], work[1]),
+        machine=(machine[0], machine[1]),
+        grbl_state=text,
+        state=state,
+        moving=moving,
+    )
 
 
 def status_event(
