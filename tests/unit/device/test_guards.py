@@ -13,9 +13,20 @@ from opencpm.device.controller.guards import (
     half_step,
     require_at_start,
     require_inside,
+    require_jog_allowed,
+    require_ready_to_move,
 )
-from opencpm.device.errors import NotAtProgramStart, PositionUntrusted, SettingsNotAcknowledged
-from opencpm.device.events import DeviceEvent, MessageEvent, SettingDifference
+from opencpm.device.controller.jogging import JogPump
+from opencpm.device.controller.polling import StatusPoller
+from opencpm.device.errors import (
+    InvalidState,
+    NotAtProgramStart,
+    PositionUntrusted,
+    SettingsNotAcknowledged,
+)
+from opencpm.device.events import ControllerState, DeviceEvent, MessageEvent, SettingDifference
+from opencpm.device.protocol import PositionTracker
+from opencpm.device.streamer import LineChannel
 from opencpm.motion.geometry import Box, published_ankle_profile
 
 PROFILE = published_ankle_profile()
@@ -82,3 +93,50 @@ def test_the_default_box_is_travel_within_both_sides_anatomical_caps() -> None:
     assert (box.x_min, box.x_max) == pytest.approx((-126.249, 126.249), abs=1e-3)
     assert (box.y_min, box.y_max) == pytest.approx((-220.0, 148.903), abs=1e-3)
     assert 2 not in POSITION_LOST_ALARMS and {1, 3} <= POSITION_LOST_ALARMS
+
+
+def jog_pump(rig: Rig) -> JogPump:
+    return JogPump(
+        LineChannel(),
+        rig.write,
+        StatusPoller(rig.write, 0.1),
+        PositionTracker(),
+        lambda: default_allowed_box(PROFILE),
+        lambda: True,
+        (PROFILE.grbl.steps_per_mm_x, PROFILE.grbl.steps_per_mm_y),
+    )
+
+
+def test_runs_start_only_from_idle_with_settings_acknowledged_and_the_position_trusted() -> None:
+    trust = Trust(lambda event: None)
+    require_ready_to_move(ControllerState.IDLE, trust, "run a program")
+    for state in set(ControllerState) - {ControllerState.IDLE}:
+        with pytest.raises(InvalidState, match=f"cannot go to zero: the machine is {state.value}"):
+            require_ready_to_move(state, trust, "go to zero")
+    trust.settings_seen((DIFFERENCE,))
+    with pytest.raises(SettingsNotAcknowledged):
+        require_ready_to_move(ControllerState.IDLE, trust, "run a program")
+    trust.acknowledged = True
+    trust.lose_position("ALARM:3")
+    with pytest.raises(PositionUntrusted):
+        require_ready_to_move(ControllerState.IDLE, trust, "run a program")
+
+
+def test_jogs_need_the_settings_but_not_the_position_and_join_only_what_the_pump_allows() -> None:
+    rig = Rig()
+    trust = Trust(lambda event: None)
+    jogs = jog_pump(rig)
+    trust.lose_position("ALARM:3")  # the operator jogs back to neutral to re-zero
+    require_jog_allowed(ControllerState.IDLE, trust, jogs, continuous=True)
+    require_jog_allowed(ControllerState.JOGGING, trust, jogs, continuous=False)  # steps queue
+    with pytest.raises(InvalidState, match="wait for the previous jog to finish"):
+        require_jog_allowed(ControllerState.JOGGING, trust, jogs, continuous=True)
+    jogs.start((0.0, 0.0), (1.0, 0.0), 300.0, rig.now + 0.5)
+    with pytest.raises(InvalidState, match="a continuous jog is active"):
+        require_jog_allowed(ControllerState.JOGGING, trust, jogs, continuous=False)
+    for state in set(ControllerState) - {ControllerState.IDLE, ControllerState.JOGGING}:
+        with pytest.raises(InvalidState, match=f"cannot jog: the machine is {state.value}"):
+            require_jog_allowed(state, trust, jogs, continuous=False)
+    trust.settings_seen((DIFFERENCE,))
+    with pytest.raises(SettingsNotAcknowledged):
+        require_jog_allowed(ControllerState.IDLE, trust, jogs, continuous=False)

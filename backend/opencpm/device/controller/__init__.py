@@ -24,13 +24,13 @@ Callers (the machine manager, the CLI, tests) import from here; the modules are 
                     (version, planner blocks, RX size, settings), announced as Connected
     line_commands.py LineCommands: the one-line commands sent alone whose caller waits for
                     the answer (`$X`, the work zero)
-    guards.py       Trust (the position, the firmware's settings) and the pure checks on
-                    where motion may start from (proven start, allowed box)
+    guards.py       Trust (the position, the firmware's settings) and the pure checks before
+                    motion (from idle or joining a jog, proven start, allowed box)
     reported.py     Reported: what GRBL last said (state, positions, overrides, the deaf
                     state after a critical alarm, the last alarm and error)
     lost_answers.py LostAnswerWatch: answers garbled on the wire, noticed from idle reports
     snapshot.py     ControllerSnapshot, ProgramSnapshot, PositionReport, and the builders
-                    of the snapshot and the StatusEvent from the parts
+                    of the snapshot, the PositionReport and the StatusEvent from the parts
     running.py      ProgramRun (the run under way: its lines, answers and events), Runs (the
                     machine's run slot and the streams it builds) and the LineGate hook that
                     may hold back lines the byte count would allow

@@ -89,6 +89,8 @@ from .guards import (
     half_step,
     require_at_start,
     require_inside,
+    require_jog_allowed,
+    require_ready_to_move,
 )
 from .handshake import RESET_BANNER_WAIT_S
 from .jogging import JogBound, JogPump, JogRequest, capped_feed
@@ -719,19 +721,11 @@ class Controller:
 
     def _require_ready_to_move(self, what: str) -> None:
         self._require_connected()
-        if self._state.current is not S.IDLE:
-            raise InvalidState(f"cannot {what}: the machine is {self._state.current.value}")
-        self._trust.require_settings(what)
-        self._trust.require_position(what)
+        require_ready_to_move(self._state.current, self._trust, what)
 
     def _require_jog_allowed(self, *, continuous: bool) -> None:
         self._require_connected()
-        self._trust.require_settings("jog")
-        if self._state.current is S.JOGGING:
-            self._jogs.require_another(continuous=continuous)
-            return
-        if self._state.current is not S.IDLE:
-            raise InvalidState(f"cannot jog: the machine is {self._state.current.value}")
+        require_jog_allowed(self._state.current, self._trust, self._jogs, continuous=continuous)
 
     def _waits_allowed(self) -> bool:
         return threading.current_thread() is not self._thread

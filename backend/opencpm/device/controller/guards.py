@@ -9,6 +9,8 @@ machine is. Each refusal is a DeviceError with a plain message (errors.py) and c
 - The settings (docs/safety.md#settings-mismatch): `$$` differing from the profile means every
   limit check in millimetres may be wrong (steps/mm, travel). Runs, jogs and position reads are
   refused until an operator acknowledges what was seen; a new difference needs a new one.
+- Runs and going to zero start only from idle (`require_ready_to_move`); a jog starts from
+  idle or joins the jog under way when the jog pump allows it (`require_jog_allowed`).
 - A program runs only from the point its limit proof started from, within half a motor step
   (docs/safety.md#program-start): G91 moves and I/J arcs depend on where they start.
 - Motion judged by where it starts (a run, go to zero) must start inside the allowed box
@@ -26,9 +28,10 @@ from collections.abc import Callable
 from opencpm.motion import envelope
 from opencpm.motion.geometry import Box, DeviceProfile, Side
 
-from ..errors import NotAtProgramStart, PositionUntrusted, SettingsNotAcknowledged
-from ..events import DeviceEvent, MessageEvent, SettingDifference
+from ..errors import InvalidState, NotAtProgramStart, PositionUntrusted, SettingsNotAcknowledged
+from ..events import ControllerState, DeviceEvent, MessageEvent, SettingDifference
 from ..protocol import Position
+from .jogging import JogPump
 
 Point = tuple[float, float]
 
@@ -82,6 +85,29 @@ class Trust:
                 f"cannot {what}: the position is not trusted ({self.untrusted_reason}); "
                 "re-zero or confirm the position first"
             )
+
+
+def require_ready_to_move(state: ControllerState, trust: Trust, what: str) -> None:
+    """A run or go to zero (`what`) starts only from idle, with the firmware's settings
+    acknowledged and the position trusted (the caller has checked the link)."""
+    if state is not ControllerState.IDLE:
+        raise InvalidState(f"cannot {what}: the machine is {state.value}")
+    trust.require_settings(what)
+    trust.require_position(what)
+
+
+def require_jog_allowed(
+    state: ControllerState, trust: Trust, jogs: JogPump, *, continuous: bool
+) -> None:
+    """A jog needs the firmware's settings acknowledged, not a trusted position (the operator
+    jogs back to neutral to re-zero), and starts from idle or joins the jog under way when the
+    jog pump allows it (`JogPump.require_another`; the caller has checked the link)."""
+    trust.require_settings("jog")
+    if state is ControllerState.JOGGING:
+        jogs.require_another(continuous=continuous)
+        return
+    if state is not ControllerState.IDLE:
+        raise InvalidState(f"cannot jog: the machine is {state.value}")
 
 
 def half_step(profile: DeviceProfile) -> float:
