@@ -8,6 +8,7 @@ from controller_rig import Rig
 
 from opencpm.device.controller.guards import (
     POSITION_LOST_ALARMS,
+    AllowedBox,
     Trust,
     default_allowed_box,
     half_step,
@@ -140,3 +141,18 @@ def test_jogs_need_the_settings_but_not_the_position_and_join_only_what_the_pump
     trust.settings_seen((DIFFERENCE,))
     with pytest.raises(SettingsNotAcknowledged):
         require_jog_allowed(ControllerState.IDLE, trust, jogs, continuous=False)
+
+
+def test_the_allowed_box_is_the_default_until_narrowed_and_never_leaves_the_travel() -> None:
+    allowed = AllowedBox(PROFILE)
+    assert allowed.box == default_allowed_box(PROFILE) and allowed.tolerance == half_step(PROFILE)
+    travel = PROFILE.travel
+    wider = Box(
+        x_min=travel.x_min - 10.0, x_max=travel.x_max + 10.0, y_min=-1.0, y_max=travel.y_max + 5.0
+    )
+    allowed.narrow(wider)
+    assert allowed.box == Box(
+        x_min=travel.x_min, x_max=travel.x_max, y_min=-1.0, y_max=travel.y_max
+    )
+    allowed.narrow(None)
+    assert allowed.box == default_allowed_box(PROFILE)

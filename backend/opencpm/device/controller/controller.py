@@ -84,9 +84,8 @@ from ..streamer import DEFAULT_RX_SIZE, LineChannel, ProgramStream
 from ..transport import DEFAULT_BAUD, Transport
 from .connection import Connection
 from .guards import (
+    AllowedBox,
     Trust,
-    default_allowed_box,
-    half_step,
     require_at_start,
     require_inside,
     require_jog_allowed,
@@ -214,9 +213,7 @@ class Controller:
             gate=line_gate,
             on_finished=self._program_done.notify_all,
         )
-        self._allowed_box_override: Box | None = None
-        self._default_box = default_allowed_box(profile)
-        self._half_step = half_step(profile)
+        self._box = AllowedBox(profile)
         self._jogs = JogPump(
             self._channel,
             self._write_locked,
@@ -432,9 +429,9 @@ class Controller:
         self._require_fresh_position("run a program")
         with self._lock:
             self._require_ready_to_move("run a program")
-            require_at_start(self._grbl.tracker.work, start, self._half_step)
+            require_at_start(self._grbl.tracker.work, start, self._box.tolerance)
             require_inside(
-                self.allowed_box(), self._grbl.tracker.work, "run a program", self._half_step
+                self.allowed_box(), self._grbl.tracker.work, "run a program", self._box.tolerance
             )
             stream.check_fits(self._channel.rx_size)
             self._start_run_locked(stream, max_feed_override)
@@ -452,7 +449,7 @@ class Controller:
         with self._lock:
             self._require_ready_to_move("go to zero")
             require_inside(
-                self.allowed_box(), self._grbl.tracker.work, "go to zero", self._half_step
+                self.allowed_box(), self._grbl.tracker.work, "go to zero", self._box.tolerance
             )
             work = self._grbl.tracker.work
             start = (0.0, 0.0) if work is None else (work[0], work[1])
@@ -652,13 +649,13 @@ class Controller:
     def allowed_box(self) -> Box:
         """The box (work coordinates, mm) every jog target is clamped to."""
         with self._lock:
-            return self._allowed_box_override or self._default_box
+            return self._box.box
 
     def set_allowed_box(self, box: Box | None) -> None:
         """Restrict jogs to `box` (e.g. a patient's limits); None: the default safe box
         (machine travel ∩ anatomical caps of both sides). Always kept inside the travel."""
         with self._lock:
-            self._allowed_box_override = None if box is None else box.intersect(self.profile.travel)
+            self._box.narrow(box)
 
     def jog_step(self, dx: float, dy: float, feed: float) -> JogRequest:
         """Jog by (dx, dy) mm at `feed` mm/min (capped), clamped to the allowed box. Right

@@ -87,6 +87,27 @@ class Trust:
             )
 
 
+class AllowedBox:
+    """The box (work coordinates, mm) every jog target is clamped to and motion judged by where
+    it starts must start inside: the default safe box (machine travel ∩ the anatomical caps of
+    both sides) unless narrowed (e.g. to a patient's limits), always kept inside the travel.
+    `tolerance` (half a motor step) is "the same place" for the checks below."""
+
+    def __init__(self, profile: DeviceProfile) -> None:
+        self._travel = profile.travel
+        self._default = default_allowed_box(profile)
+        self._narrowed: Box | None = None
+        self.tolerance = half_step(profile)
+
+    @property
+    def box(self) -> Box:
+        return self._narrowed or self._default
+
+    def narrow(self, box: Box | None) -> None:
+        """Restrict to `box` (kept inside the travel); None: back to the default box."""
+        self._narrowed = None if box is None else box.intersect(self._travel)
+
+
 def require_ready_to_move(state: ControllerState, trust: Trust, what: str) -> None:
     """A run or go to zero (`what`) starts only from idle, with the firmware's settings
     acknowledged and the position trusted (the caller has checked the link)."""
