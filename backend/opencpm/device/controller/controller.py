@@ -71,7 +71,6 @@ from ..errors import (
     TransportError,
 )
 from ..events import (
-    AlarmEvent,
     ControllerState,
     DeviceEvent,
     MessageEvent,
@@ -289,7 +288,7 @@ class Controller:
                         self._state.update("stopping")
                 except NotConnected:
                     wait_for_jog = False
-                self._halt_run_locked(Outcome.STOPPED, "the controller was closed")
+                self._runs.halt(Outcome.STOPPED, "the controller was closed", time.monotonic())
         if wait_for_jog:
             self._finish_jog_cancel_before_close()
         if self._waits_allowed():
@@ -803,12 +802,6 @@ class Controller:
         self._runs.start(stream, max_feed_override)
         self._state.update(f"running {stream.label or 'program'}")
         self._pump_locked()
-
-    def _halt_run_locked(
-        self, outcome: Outcome, reason: str, alarm: AlarmEvent | None = None
-    ) -> None:
-        """End the run under way (if any) with `outcome`; nothing more of it is sent."""
-        self._runs.halt(outcome, reason, time.monotonic(), alarm)
 
     # ---- jog internals ---------------------------------------------------------------------
 
