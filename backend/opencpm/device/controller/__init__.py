@@ -5,7 +5,8 @@ Callers (the machine manager, the CLI, tests) import from here; the modules are 
     controller.py   the Controller: lock, I/O thread, events, the public commands (check, then
                     delegate)
     parts.py        Parts: the state objects as one value, for the objects that drive several
-                    of them (receiving.py, lifecycle.py)
+                    of them (receiving.py, lifecycle.py); build_parts wires them, for the
+                    controller and its unit tests alike
     lifecycle.py    Lifecycle: a connection's life on the parts (the port opened, the
                     handshake done, the timers of each turn, the link lost)
     receiving.py    Receiver: one received line folded into the parts (answers, reports,

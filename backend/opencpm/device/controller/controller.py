@@ -78,31 +78,22 @@ from ..events import (
     ProgramFinished,
     Reconnecting,
 )
-from ..motion_ahead import gate_factory, machine_time_factor
-from ..streamer import DEFAULT_RX_SIZE, LineChannel, ProgramStream
+from ..streamer import ProgramStream
 from ..transport import DEFAULT_BAUD, Transport
-from .connection import Connection
 from .guards import (
-    AllowedBox,
-    Trust,
     require_at_start,
     require_inside,
     require_jog_allowed,
     require_ready_to_move,
 )
 from .handshake import RESET_BANNER_WAIT_S
-from .jogging import JogBound, JogPump, JogRequest, capped_feed
+from .jogging import JogRequest, capped_feed
 from .lifecycle import Lifecycle
 from .line_commands import LineCommands
-from .link import Link
-from .parts import Parts
-from .polling import StatusPoller
+from .parts import build_parts
 from .receiving import Receiver, pump
-from .reported import Reported
-from .running import LineGate, Runs, feed_override_bytes
+from .running import LineGate, feed_override_bytes
 from .snapshot import ControllerSnapshot, PositionReport, controller_snapshot, position_report
-from .state import MachineState
-from .stopping import MotionStops, StopSequence
 
 S = ControllerState
 G = p.GrblState
@@ -154,25 +145,10 @@ class Controller:
         if not 0.1 <= jog_keepalive_s <= 2.0:
             raise ValueError("jog_keepalive_s must be between 0.1 and 2 seconds")
         self.jog_keepalive_s = jog_keepalive_s
-        # The planned motion GRBL may hold at any moment (docs/safety.md): every run streams
-        # through the time-bounded gate unless a caller brings its own.
         self.max_motion_ahead_s = (
             None if max_motion_ahead_s is None else check_bound(max_motion_ahead_s)
         )
-        if line_gate is None and self.max_motion_ahead_s is not None:
-            line_gate = gate_factory(
-                profile.grbl,
-                self.max_motion_ahead_s,
-                time_factor=machine_time_factor(port_url),
-            )
         self._transport = Transport(port_url, baud)
-        self._link = Link(
-            self._transport.write,
-            name=name,
-            silence_timeout_s=silence_timeout_s,
-            clock=time.monotonic,
-        )
-
         self._lock = threading.RLock()
         self._events: deque[DeviceEvent] = deque()
         self._subscribers: list[Callback] = []
@@ -180,70 +156,27 @@ class Controller:
         self._closing = threading.Event()
         self._connected_event = threading.Event()
         self._program_done = threading.Condition(self._lock)
-
-        # link and firmware
-        self._channel = LineChannel(DEFAULT_RX_SIZE)
-        self._commands = LineCommands(self._channel, self._write_locked)
         self._banner_seen = threading.Event()  # for unlock(): its reset's banner came back
-        self._poller = StatusPoller(self._write_locked, self.poll_interval)
-        self._connection = Connection(
-            self._channel,
-            self._write_locked,
-            self._poller,
-            self._emit_locked,
-            profile.grbl,
-            want_buffer_state=self.max_motion_ahead_s is not None,
-        )
 
-        # machine state
-        self._grbl = Reported(self._emit_locked)  # what GRBL last said
-        self._trust = Trust(self._emit_locked)
-
-        self._stops = StopSequence(self._write_locked, self._poller)
-
-        # runs, stops, jogs
-        self._runs = Runs(
-            machine=name,
-            channel=self._channel,
-            write=self._write_locked,
+        parts = build_parts(
+            profile,
+            name=name,
+            port_url=port_url,
+            write=self._transport.write,
+            clock=time.monotonic,
             emit=self._emit_locked,
-            settings=profile.grbl,
+            poll_interval=self.poll_interval,
+            silence_timeout_s=silence_timeout_s,
+            line_gate=line_gate,
             max_motion_ahead_s=self.max_motion_ahead_s,
-            gate=line_gate,
             on_finished=self._program_done.notify_all,
         )
-        self._box = AllowedBox(profile)
-        self._jogs = JogPump(
-            self._channel,
-            self._write_locked,
-            self._poller,
-            self._grbl.tracker,
-            self.allowed_box,
-            lambda: self._link.up,
-            (profile.grbl.steps_per_mm_x, profile.grbl.steps_per_mm_y),
-            bound=(
-                None
-                if self.max_motion_ahead_s is None
-                else JogBound(profile.grbl, self.max_motion_ahead_s, machine_time_factor(port_url))
-            ),
-        )
-        self._motion = MotionStops(self._stops, self._jogs, self._runs)
-        self._state = MachineState(
-            self._emit_locked, self._link, self._grbl, self._stops, self._runs, self._jogs
-        )
-        parts = Parts(
-            link=self._link,
-            channel=self._channel,
-            poller=self._poller,
-            grbl=self._grbl,
-            trust=self._trust,
-            stops=self._stops,
-            runs=self._runs,
-            jogs=self._jogs,
-            connection=self._connection,
-            state=self._state,
-            emit=self._emit_locked,
-        )
+        self._parts = parts
+        self._link, self._channel, self._commands = parts.link, parts.channel, parts.commands
+        self._poller, self._connection, self._grbl = parts.poller, parts.connection, parts.grbl
+        self._trust, self._stops, self._runs = parts.trust, parts.stops, parts.runs
+        self._box, self._jogs, self._motion = parts.box, parts.jogs, parts.motion
+        self._state = parts.state
         self._receiver = Receiver(parts, on_reset=self._banner_seen.set)
         self._lifecycle = Lifecycle(parts, jog_keepalive_s=jog_keepalive_s)
 
