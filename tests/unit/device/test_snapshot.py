@@ -7,13 +7,9 @@ from __future__ import annotations
 
 import pytest
 from controller_rig import Rig
+from machine_parts import BOX, MachineParts
 
-from opencpm.device.controller.connection import DEFAULT_PLANNER_BLOCKS, Connection
-from opencpm.device.controller.guards import Trust, default_allowed_box
-from opencpm.device.controller.link import Link
-from opencpm.device.controller.polling import StatusPoller
-from opencpm.device.controller.reported import Reported
-from opencpm.device.controller.running import Runs
+from opencpm.device.controller.connection import DEFAULT_PLANNER_BLOCKS
 from opencpm.device.controller.snapshot import (
     ControllerSnapshot,
     controller_snapshot,
@@ -21,39 +17,14 @@ from opencpm.device.controller.snapshot import (
     status_event,
 )
 from opencpm.device.errors import PositionUntrusted
-from opencpm.device.events import ControllerState, DeviceEvent
+from opencpm.device.events import ControllerState
 from opencpm.device.protocol import Status
-from opencpm.device.streamer import DEFAULT_RX_SIZE, LineChannel
-from opencpm.motion.geometry import published_ankle_profile
-
-PROFILE = published_ankle_profile()
-BOX = default_allowed_box(PROFILE)
+from opencpm.device.streamer import DEFAULT_RX_SIZE
+from opencpm.motion.geometry import Box
 
 
-class Parts:
+class Parts(MachineParts):
     """The parts a controller reads its snapshot from, on a rig."""
-
-    def __init__(self, rig: Rig) -> None:
-        self.rig = rig
-        self.events: list[DeviceEvent] = []
-        self.channel = LineChannel(DEFAULT_RX_SIZE)
-        self.link = Link(rig.write, name="m", silence_timeout_s=3.0, clock=lambda: rig.now)
-        self.grbl = Reported(self.events.append)
-        self.trust = Trust(self.events.append)
-        self.runs = Runs(
-            machine="m",
-            channel=self.channel,
-            write=rig.write,
-            emit=self.events.append,
-            settings=PROFILE.grbl,
-            max_motion_ahead_s=None,
-            gate=None,
-            on_finished=lambda: None,
-        )
-        poller = StatusPoller(rig.write, 0.1)
-        self.connection = Connection(
-            self.channel, rig.write, poller, self.events.append, PROFILE.grbl
-        )
 
     def report(self) -> Status:
         self.rig.write(b"?")
@@ -62,21 +33,12 @@ class Parts:
         return status
 
     def snapshot(self, state: ControllerState = ControllerState.IDLE) -> ControllerSnapshot:
-        return controller_snapshot(
-            name="m",
-            port="sim://m",
-            state=state,
-            hold_reason="",
-            allowed_box=BOX,
-            moving=self.grbl.moving,
-            link=self.link,
-            grbl=self.grbl,
-            trust=self.trust,
-            runs=self.runs,
-            connection=self.connection,
-            rx_size=self.channel.rx_size,
-            now=self.rig.now,
-        )
+        """The snapshot as the controller takes it, its state derived first; `state`: the
+        state the parts must give."""
+        self.state.update()
+        snap = controller_snapshot(self.parts, name="m", port="sim://m", now=self.rig.now)
+        assert snap.state is state
+        return snap
 
 
 def test_before_any_report_there_is_no_position() -> None:
@@ -117,6 +79,11 @@ def test_each_part_ends_up_in_its_field() -> None:
     assert not snap.responsive and not snap.position_trusted and not snap.can_run
     assert snap.untrusted_reason == "the link was lost while the machine was moving"
     assert snap.as_dict()["work"] == {"x": -4.0, "y": 3.0}
+    narrowed = Box(x_min=-5.0, x_max=5.0, y_min=-5.0, y_max=5.0)
+    parts.box.narrow(narrowed)
+    parts.state.hold_reason = "operator hold"
+    snap = parts.snapshot(ControllerState.ERROR)
+    assert snap.allowed_box == narrowed and snap.hold_reason == "operator hold"
 
 
 def test_a_report_becomes_one_status_event_with_both_positions() -> None:

@@ -311,19 +311,7 @@ class Controller:
     def snapshot(self) -> ControllerSnapshot:
         with self._lock:
             return controller_snapshot(
-                name=self.name,
-                port=self.port_url,
-                state=self._state.current,
-                hold_reason=self._state.hold_reason,
-                allowed_box=self.allowed_box(),
-                moving=self._motion_active_locked(),
-                link=self._link,
-                grbl=self._grbl,
-                trust=self._trust,
-                runs=self._runs,
-                connection=self._connection,
-                rx_size=self._channel.rx_size,
-                now=time.monotonic(),
+                self._parts, name=self.name, port=self.port_url, now=time.monotonic()
             )
 
     # =========================================================================================

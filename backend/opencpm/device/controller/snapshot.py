@@ -24,11 +24,8 @@ from ..events import (
 from ..protocol import Status, TrackedPosition
 
 if TYPE_CHECKING:  # running.py imports ProgramSnapshot from here: no import cycle at run time
-    from .connection import Connection
-    from .guards import Trust
-    from .link import Link
+    from .parts import Parts
     from .reported import Reported
-    from .running import Runs
 
 
 @dataclass(frozen=True, slots=True)
@@ -155,51 +152,37 @@ def status_event(
     )
 
 
-def controller_snapshot(
-    *,
-    name: str,
-    port: str,
-    state: ControllerState,
-    hold_reason: str,
-    allowed_box: Box,
-    moving: bool,
-    link: Link,
-    grbl: Reported,
-    trust: Trust,
-    runs: Runs,
-    connection: Connection,
-    rx_size: int,
-    now: float,
-) -> ControllerSnapshot:
-    """The snapshot from the controller's parts, read in one go under its lock: the link,
-    what GRBL last said, the trust in the position and the settings, the run slot and what
-    the last connection learnt. What the controller alone knows is passed in."""
+def controller_snapshot(parts: Parts, *, name: str, port: str, now: float) -> ControllerSnapshot:
+    """The snapshot from the controller's parts, read in one go under its lock: the state, the
+    link, what GRBL last said, the trust in the position and the settings, the allowed box, the
+    run slot and what the last connection learnt."""
+    link, grbl, trust, connection = parts.link, parts.grbl, parts.trust, parts.connection
     work, machine, status = grbl.tracker.work, grbl.tracker.machine, grbl.status
     return ControllerSnapshot(
         name=name,
         port=port,
         connected=link.up,
         responsive=not link.silent,
-        state=state,
+        state=parts.state.current,
         grbl_state=grbl.text,
         work=None if work is None else (work[0], work[1]),
         machine=None if machine is None else (machine[0], machine[1]),
         feed=None if status is None else status.feed,
         overrides=grbl.overrides,
-        program=runs.snapshot(now),
-        last_program=runs.last,
+        program=parts.runs.snapshot(now),
+        last_program=parts.runs.last,
         last_alarm=grbl.last_alarm,
         last_error=grbl.last_error,
         settings_mismatch=trust.mismatch,
         settings_acknowledged=trust.acknowledged,
         position_trusted=trust.position_trusted,
         untrusted_reason=trust.untrusted_reason,
-        hold_reason=hold_reason,
-        allowed_box=allowed_box,
+        hold_reason=parts.state.hold_reason,
+        allowed_box=parts.box.box,
         firmware_version=connection.version,
-        rx_size=rx_size,
+        rx_size=parts.channel.rx_size,
         planner_blocks=connection.planner_blocks,
         settings=dict(connection.settings),
         link_error=link.error,
-        moving=moving,
+        moving=parts.motion.under_way(grbl.state, grbl.substate),
     )
