@@ -361,3 +361,29 @@ def test_before_close_a_run_is_stopped_cleanly_or_only_held_when_stuck() -> None
     assert stuck_free.stops.waiting_for_hold and not stuck_free.runs.active
     stuck_free.run(2.0)
     assert stuck_free.alarms == [] and b"\x18" in stuck_free.rig.written
+
+
+def test_the_resume_after_a_hold_starts_grbl_again_and_unpauses_the_run() -> None:
+    machine = a_gated_line_just_answered()
+    rig = machine.rig
+    run = machine.runs.current
+    assert run is not None
+    machine.motion.hold(rig.now, machine.state, machine.substate, silent=False)
+    machine.run(1.0)
+    assert rig.sim.state_text == "Hold:0" and machine.state is GrblState.HOLD
+    machine.motion.resume(machine.state)
+    assert rig.written.endswith(b"~") and not machine.stops.hold_sent
+    assert not run.stream.paused
+    machine.run(0.2)
+    assert rig.sim.state == "Run"
+
+
+def test_the_resume_sends_cycle_start_only_when_grbl_is_held_or_a_hold_is_out() -> None:
+    machine = Machine(Rig())
+    assert machine.state is GrblState.IDLE
+    written = len(machine.rig.written)
+    machine.motion.resume(machine.state)
+    assert len(machine.rig.written) == written  # an idle GRBL: nothing to start
+    machine.stops.hold()  # a hold sent, not yet reported
+    machine.motion.resume(machine.state)
+    assert machine.rig.written.endswith(b"!~") and not machine.stops.hold_sent

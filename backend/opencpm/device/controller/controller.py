@@ -420,10 +420,7 @@ class Controller:
                 raise InvalidState(f"nothing to resume: the machine is {self._state.current.value}")
             if self._stops.busy:
                 raise InvalidState("the machine is stopping")
-            if self._grbl.state in (G.HOLD, G.DOOR) or self._stops.hold_sent:
-                self._stops.cycle_start()
-            if (run := self._runs.current) is not None:
-                run.stream.paused = False
+            self._motion.resume(self._grbl.state)
             self._state.hold_reason = ""
             self._poll_now_locked()
             self._pump_locked()

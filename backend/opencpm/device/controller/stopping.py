@@ -19,8 +19,9 @@ GRBL's rules (docs/grbl.md#feed-hold-resume-and-soft-reset) and the ones this mo
   an operator's stop from a reset nobody asked for (a power glitch), which loses the position.
 
 `MotionStops` applies them to what is under way (docs/safety.md#clean-stop): the operator's
-hold, clean stop and emergency stop, and the stop before the port closes, each deciding from
-the run (running.py), the jog (jogging.py) and the last report whether GRBL may be moving:
+hold and its resume, clean stop and emergency stop, and the stop before the port closes, each
+deciding from the run (running.py), the jog (jogging.py) and the last report whether GRBL may
+be moving:
 - Lines of ours in GRBL's buffer start moving even if the last report said Idle, and with a
   LineGate every line sent may be answered while its blocks still wait in the planner (the
   last report, from while the run waited at the gate, said Idle). So once a run or a jog has
@@ -229,6 +230,14 @@ class MotionStops:
                 self.stops.hold()
         elif state is GrblState.RUN:
             self.stops.hold()
+
+    def resume(self, state: GrblState | None) -> None:
+        """After the operator's hold: `~` when GRBL is held (or at the door) or a hold of ours
+        is out, and the paused run may send its lines again (the caller pumps it)."""
+        if state in (GrblState.HOLD, GrblState.DOOR) or self.stops.hold_sent:
+            self.stops.cycle_start()
+        if (run := self._runs.current) is not None:
+            run.stream.paused = False
 
     def clean_stop(
         self,
