@@ -132,7 +132,7 @@ def test_jogs_need_the_settings_but_not_the_position_and_join_only_what_the_pump
     require_jog_allowed(ControllerState.JOGGING, trust, jogs, continuous=False)  # steps queue
     with pytest.raises(InvalidState, match="wait for the previous jog to finish"):
         require_jog_allowed(ControllerState.JOGGING, trust, jogs, continuous=True)
-    jogs.start((0.0, 0.0), (1.0, 0.0), 300.0, rig.now + 0.5)
+    jogs.start((0.0, 0.0), (1.0, 0.0), 300.0, rig.now + 0.5, now=rig.now)
     with pytest.raises(InvalidState, match="a continuous jog is active"):
         require_jog_allowed(ControllerState.JOGGING, trust, jogs, continuous=False)
     for state in set(ControllerState) - {ControllerState.IDLE, ControllerState.JOGGING}:

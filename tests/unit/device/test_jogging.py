@@ -15,6 +15,7 @@ from hypothesis import strategies as st
 from opencpm.device.controller.jogging import (
     JOG_DT_S,
     MIN_FEED,
+    JogBound,
     JogLine,
     JogPump,
     capped_feed,
@@ -28,7 +29,7 @@ from opencpm.device.controller.polling import StatusPoller
 from opencpm.device.errors import InvalidState
 from opencpm.device.protocol import Error, GrblState, Ok, PositionTracker, Status
 from opencpm.device.streamer import LineChannel
-from opencpm.motion.geometry import Box
+from opencpm.motion.geometry import Box, published_ankle_profile
 
 BOX = Box(x_min=-20.0, x_max=20.0, y_min=-10.0, y_max=10.0)
 STEPS_PER_MM = (25.0, 25.0)  # the ankle preset's $100/$101: one step is 0.04 mm
@@ -37,7 +38,7 @@ STEPS_PER_MM = (25.0, 25.0)  # the ankle preset's $100/$101: one step is 0.04 mm
 class Jogger:
     """A jog pump on a rig, with the controller's line handling reduced to what it needs."""
 
-    def __init__(self, rig: Rig, box: Box = BOX) -> None:
+    def __init__(self, rig: Rig, box: Box = BOX, bound: JogBound | None = None) -> None:
         self.rig = rig
         self.box = box
         self.channel = LineChannel()
@@ -51,6 +52,7 @@ class Jogger:
             lambda: self.box,
             lambda: True,
             STEPS_PER_MM,
+            bound,
         )
         self.errors: list[int] = []
         self.poller.request(rig.now)
@@ -67,7 +69,7 @@ class Jogger:
             elif isinstance(message, Status):
                 self.poller.on_report()
                 self.tracker.update(message)
-                self.pump.on_report(message.state is GrblState.JOG)
+                self.pump.on_report(message.state is GrblState.JOG, message, now=self.rig.now)
                 self.poller.send_queued(self.rig.now)
 
     def run(self, seconds: float, step: float = 0.01) -> None:
@@ -95,7 +97,9 @@ class Jogger:
 
 def test_a_step_jog_is_clamped_along_the_vector_and_ends_where_it_was_sent() -> None:
     jogger = Jogger(Rig())
-    request = jogger.pump.step((0.0, 0.0), 40.0, 10.0, 300.0)  # x would leave the box at 20
+    request = jogger.pump.step(
+        (0.0, 0.0), 40.0, 10.0, 300.0, now=jogger.rig.now
+    )  # x would leave the box at 20
     assert request.clamped and request.target == (20.0, 5.0)  # not (20, 10): along the vector
     assert request.line == "$J=G21G91X20Y5F300"
     jogger.run(6.0)
@@ -106,7 +110,7 @@ def test_a_step_jog_is_clamped_along_the_vector_and_ends_where_it_was_sent() -> 
 def test_step_jogs_queue_behind_the_one_line_in_flight() -> None:
     jogger = Jogger(Rig())
     for _ in range(3):
-        jogger.pump.step(jogger.pump.base(jogger.grbl_jogging), 1.0, 0.0, 300.0)
+        jogger.pump.step(jogger.pump.base(jogger.grbl_jogging), 1.0, 0.0, 300.0, now=jogger.rig.now)
     # The first line was answered at once (the simulator is synchronous), the others follow
     # one per `ok`: never two unanswered.
     assert jogger.channel.count <= 1
@@ -118,7 +122,7 @@ def test_step_jogs_queue_behind_the_one_line_in_flight() -> None:
 def test_the_cancel_waits_for_the_in_flight_lines_ok_so_no_ghost_jog_runs() -> None:
     rig = Rig()
     jogger = Jogger(rig)
-    jogger.pump.start((0.0, 0.0), (1.0, 0.0), 300.0, deadline=rig.now + 10.0)
+    jogger.pump.start((0.0, 0.0), (1.0, 0.0), 300.0, deadline=rig.now + 10.0, now=jogger.rig.now)
     jogger.run(0.5)
     # The planner is full of increments and the last line waits, unanswered, in GRBL's RX
     # buffer: a cancel now would flush the planner and then run that line (the ghost jog).
@@ -143,7 +147,7 @@ def test_the_cancel_waits_for_the_in_flight_lines_ok_so_no_ghost_jog_runs() -> N
 def test_hold_to_run_sends_short_increments_until_the_edge_of_the_box() -> None:
     rig = Rig()
     jogger = Jogger(rig, Box(x_min=-5.0, x_max=2.0, y_min=-5.0, y_max=5.0))
-    jogger.pump.start((0.0, 0.0), (1.0, 0.0), 300.0, deadline=rig.now + 60.0)
+    jogger.pump.start((0.0, 0.0), (1.0, 0.0), 300.0, deadline=rig.now + 60.0, now=jogger.rig.now)
     jogger.run(3.0)
     step = 300.0 / 60.0 * JOG_DT_S  # 0.2 mm of motion per line
     lines = jogger.sent_lines()
@@ -155,7 +159,7 @@ def test_hold_to_run_sends_short_increments_until_the_edge_of_the_box() -> None:
 def test_a_hold_to_run_jog_expires_without_keep_alives() -> None:
     rig = Rig()
     jogger = Jogger(rig)
-    jogger.pump.start((0.0, 0.0), (0.0, 1.0), 300.0, deadline=rig.now + 0.5)
+    jogger.pump.start((0.0, 0.0), (0.0, 1.0), 300.0, deadline=rig.now + 0.5, now=jogger.rig.now)
     assert not jogger.pump.expired(rig.now + 0.4)
     jogger.pump.keep_alive(rig.now + 1.0)
     assert not jogger.pump.expired(rig.now + 0.9) and jogger.pump.expired(rig.now + 1.1)
@@ -169,7 +173,9 @@ def test_a_refused_jog_line_leaves_the_next_base_where_the_machine_is() -> None:
     rig.write(b"$X\n")
     rig.take()
     jogger = Jogger(rig, Box(x_min=-500.0, x_max=500.0, y_min=-500.0, y_max=500.0))
-    request = jogger.pump.step((0.0, 0.0), 10.0, 0.0, 300.0)  # machine X > 0 is off-travel
+    request = jogger.pump.step(
+        (0.0, 0.0), 10.0, 0.0, 300.0, now=jogger.rig.now
+    )  # machine X > 0 is off-travel
     assert request.line is not None
     jogger.read()
     assert jogger.errors == [15] and rig.sim.machine_position[0] == 0.0
@@ -179,7 +185,7 @@ def test_a_refused_jog_line_leaves_the_next_base_where_the_machine_is() -> None:
 def test_the_blind_cancel_sends_0x85_at_once_and_again_after_the_ok() -> None:
     rig = Rig()
     jogger = Jogger(rig)
-    jogger.pump.start((0.0, 0.0), (1.0, 0.0), 300.0, deadline=rig.now + 10.0)
+    jogger.pump.start((0.0, 0.0), (1.0, 0.0), 300.0, deadline=rig.now + 10.0, now=jogger.rig.now)
     jogger.run(0.3)
     assert jogger.pump.line_in_flight
     jogger.pump.cancel_blind()
@@ -247,7 +253,7 @@ def test_a_jog_to_an_edge_between_two_steps_stops_on_the_last_step_inside() -> N
     # rounded by GRBL to step 51, 0.01 mm outside the box.
     rig = Rig()
     jogger = Jogger(rig, Box(x_min=-5.0, x_max=2.03, y_min=-5.0, y_max=5.0))
-    request = jogger.pump.step((0.0, 0.0), 5.0, 0.0, 300.0)
+    request = jogger.pump.step((0.0, 0.0), 5.0, 0.0, 300.0, now=jogger.rig.now)
     assert request.clamped and request.target == (2.0, 0.0)
     assert request.line == "$J=G21G91X2Y0F300"
     jogger.run(3.0)
@@ -257,7 +263,7 @@ def test_a_jog_to_an_edge_between_two_steps_stops_on_the_last_step_inside() -> N
 def test_hold_to_run_stops_on_the_last_whole_step_inside() -> None:
     rig = Rig()
     jogger = Jogger(rig, Box(x_min=-5.0, x_max=1.03, y_min=-5.0, y_max=5.0))
-    jogger.pump.start((0.0, 0.0), (1.0, 0.0), 300.0, deadline=rig.now + 60.0)
+    jogger.pump.start((0.0, 0.0), (1.0, 0.0), 300.0, deadline=rig.now + 60.0, now=jogger.rig.now)
     jogger.run(3.0)
     assert rig.sim.machine_position[0] == 1.0  # 1.04 (the step nearest 1.03) is outside
 
@@ -318,7 +324,7 @@ def test_the_next_jogs_base_is_planned_reported_or_unknown_while_a_cancel_stops(
     rig = Rig()
     jogger = Jogger(rig)
     assert jogger.pump.base_source(jogger.grbl_jogging) == "report"  # nothing under way
-    jogger.pump.step((0.0, 0.0), 5.0, 0.0, 300.0)
+    jogger.pump.step((0.0, 0.0), 5.0, 0.0, 300.0, now=jogger.rig.now)
     assert jogger.pump.base_source(jogger.grbl_jogging) == "planned"
     jogger.pump.cancel(rig.now)
     assert jogger.pump.base_source(jogger.grbl_jogging) is None  # stopping short: wait
@@ -329,13 +335,13 @@ def test_the_next_jogs_base_is_planned_reported_or_unknown_while_a_cancel_stops(
 def test_step_jogs_queue_but_nothing_joins_a_hold_to_run_jog_or_a_cancel() -> None:
     rig = Rig()
     jogger = Jogger(rig)
-    jogger.pump.step((0.0, 0.0), 5.0, 0.0, 300.0)
+    jogger.pump.step((0.0, 0.0), 5.0, 0.0, 300.0, now=jogger.rig.now)
     jogger.pump.require_another(continuous=False)  # another step jog queues
     with pytest.raises(InvalidState, match="wait for the previous jog"):
         jogger.pump.require_another(continuous=True)
     jogger.pump.cancel(rig.now)
     jogger.run_until(lambda: not jogger.pump.active(jogger.grbl_jogging))
-    jogger.pump.start((0.0, 0.0), (1.0, 0.0), 300.0, deadline=rig.now + 10.0)
+    jogger.pump.start((0.0, 0.0), (1.0, 0.0), 300.0, deadline=rig.now + 10.0, now=jogger.rig.now)
     with pytest.raises(InvalidState, match="continuous jog is active"):
         jogger.pump.require_another(continuous=False)
 
@@ -343,7 +349,7 @@ def test_step_jogs_queue_but_nothing_joins_a_hold_to_run_jog_or_a_cancel() -> No
 def test_an_expired_hold_to_run_jog_is_cancelled_the_ghost_free_way() -> None:
     rig = Rig()
     jogger = Jogger(rig)
-    jogger.pump.start((0.0, 0.0), (1.0, 0.0), 300.0, deadline=rig.now + 0.3)
+    jogger.pump.start((0.0, 0.0), (1.0, 0.0), 300.0, deadline=rig.now + 0.3, now=jogger.rig.now)
     jogger.run(0.2)
     assert not jogger.pump.expire(rig.now)
     jogger.run(0.15)
@@ -357,10 +363,25 @@ def test_an_expired_hold_to_run_jog_is_cancelled_the_ghost_free_way() -> None:
 def test_silence_cancels_a_jog_at_once_and_otherwise_forgets_the_bookkeeping() -> None:
     rig = Rig()
     jogger = Jogger(rig)
-    jogger.pump.start((0.0, 0.0), (1.0, 0.0), 300.0, deadline=rig.now + 10.0)
+    jogger.pump.start((0.0, 0.0), (1.0, 0.0), 300.0, deadline=rig.now + 10.0, now=jogger.rig.now)
     jogger.run(0.3)
     jogger.pump.on_silence(jogger.grbl_jogging)
     assert rig.written.endswith(b"\x85") and jogger.pump.hold_to_run is None
     idle = Jogger(Rig())
     idle.pump.on_silence(idle.grbl_jogging)
     assert b"\x85" not in idle.rig.written and not idle.pump.active(idle.grbl_jogging)
+
+
+def test_a_bounded_step_jog_goes_out_in_pieces_on_the_clock_it_is_given() -> None:
+    # Every time the pump judges (the gate's planned motion ahead) is the `now` it is given:
+    # here the rig's clock alone, which the wall clock does not move.
+    rig = Rig()
+    bound = JogBound(published_ankle_profile().grbl, 0.5)
+    jogger = Jogger(rig, bound=bound)
+    request = jogger.pump.step((0.0, 0.0), 8.0, 0.0, 300.0, now=rig.now)  # 1.6 s of motion
+    assert request.target == (8.0, 0.0)
+    assert rig.written.count(b"$J=") == 1  # the first piece; the others wait for the bound
+    jogger.run(4.0)
+    pieces = rig.written.count(b"$J=")
+    assert pieces >= 4 and rig.sim.machine_position[0] == pytest.approx(8.0)
+    assert not jogger.pump.active(jogger.grbl_jogging)

@@ -59,7 +59,7 @@ def test_each_turn_polls_and_a_silent_grbl_cancels_the_jog_at_once() -> None:
     living = Living()
     living.run(1.0)
     assert 8 <= living.rig.written.count(b"?") <= 11  # 10 Hz
-    living.jogs.start((0.0, 0.0), (1.0, 0.0), 300.0, living.rig.now + 60.0)
+    living.jogs.start((0.0, 0.0), (1.0, 0.0), 300.0, living.rig.now + 60.0, now=living.rig.now)
     living.state.update("jog")
     living.run(0.3)
     assert living.state.current is S.JOGGING and living.rig.sim.state == "Jog"
@@ -88,7 +88,9 @@ def test_a_critical_alarm_is_not_silence_and_its_lost_poll_is_not_retried() -> N
 
 def test_a_hold_to_run_jog_without_keep_alive_is_cancelled() -> None:
     living = Living()
-    living.jogs.start((0.0, 0.0), (1.0, 0.0), 300.0, living.rig.now + KEEPALIVE_S)
+    living.jogs.start(
+        (0.0, 0.0), (1.0, 0.0), 300.0, living.rig.now + KEEPALIVE_S, now=living.rig.now
+    )
     living.run(KEEPALIVE_S + 0.1)
     reason = f"hold-to-run jog expired: no keep-alive for {KEEPALIVE_S:g} s"
     assert living.state.hold_reason == reason and reason in living.warnings()

@@ -69,11 +69,11 @@ def test_every_part_writes_through_the_link() -> None:
 def test_jogs_are_clamped_to_the_box_as_narrowed() -> None:
     parts = MachineParts(Rig())
     parts.connect()
-    wide = parts.jogs.step((0.0, 0.0), 500.0, 0.0, 300.0)
+    wide = parts.jogs.step((0.0, 0.0), 500.0, 0.0, 300.0, now=parts.rig.now)
     assert wide.clamped and wide.target[0] == pytest.approx(parts.box.box.x_max, abs=0.01)
     parts.jogs.drop()
     parts.box.narrow(Box(x_min=-5.0, x_max=5.0, y_min=-5.0, y_max=5.0))
-    narrow = parts.jogs.step((0.0, 0.0), 500.0, 0.0, 300.0)
+    narrow = parts.jogs.step((0.0, 0.0), 500.0, 0.0, 300.0, now=parts.rig.now)
     assert narrow.clamped and narrow.target[0] == pytest.approx(5.0, abs=0.01)
     assert wide.target[0] > 5.0
 

@@ -32,7 +32,7 @@ def parts_with(run: str, jogging: bool) -> MachineParts:
         assert parts.runs.current is not None
         parts.runs.current.stream.paused = run == "paused"
     if jogging:
-        parts.jogs.start((0.0, 0.0), (1.0, 0.0), 300.0, parts.rig.now + 0.5)
+        parts.jogs.start((0.0, 0.0), (1.0, 0.0), 300.0, parts.rig.now + 0.5, now=parts.rig.now)
     return parts
 
 

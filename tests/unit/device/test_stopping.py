@@ -227,7 +227,7 @@ class Machine:
                 self.state, self.substate = message.state, message.substate
                 self.tracker.update(message)
                 self.stops.on_report(message)
-                self.jogs.on_report(message.state is GrblState.JOG)
+                self.jogs.on_report(message.state is GrblState.JOG, now=self.rig.now)
                 self.poller.send_queued(self.rig.now)
             elif isinstance(message, Alarm):
                 self.alarms.append(message.code)
@@ -244,7 +244,7 @@ class Machine:
             self.stops.tick(self.rig.now)
             self.read()
             self.runs.pump(self.rig.now)
-            self.jogs.pump()
+            self.jogs.pump(self.rig.now)
 
 
 def a_gated_line_just_answered() -> Machine:
@@ -305,7 +305,7 @@ def test_the_hold_pauses_a_gated_run_and_holds_grbl_although_the_report_said_idl
 def test_the_hold_during_a_jog_is_the_ghost_free_cancel() -> None:
     rig = Rig()
     machine = Machine(rig)
-    machine.jogs.start((0.0, 0.0), (1.0, 0.0), 300.0, deadline=rig.now + 10.0)
+    machine.jogs.start((0.0, 0.0), (1.0, 0.0), 300.0, deadline=rig.now + 10.0, now=machine.rig.now)
     machine.run(0.3)
     assert machine.jogs.line_in_flight
     machine.motion.hold(rig.now, machine.state, machine.substate, silent=False)
@@ -317,7 +317,7 @@ def test_the_hold_during_a_jog_is_the_ghost_free_cancel() -> None:
 def test_a_silent_controller_gets_every_stop_byte_at_once() -> None:
     rig = Rig()
     machine = Machine(rig)
-    machine.jogs.start((0.0, 0.0), (1.0, 0.0), 300.0, deadline=rig.now + 10.0)
+    machine.jogs.start((0.0, 0.0), (1.0, 0.0), 300.0, deadline=rig.now + 10.0, now=machine.rig.now)
     machine.run(0.3)
     machine.motion.hold(rig.now, machine.state, machine.substate, silent=True)
     assert rig.written.endswith(b"!\x85") and machine.stops.hold_sent
@@ -336,7 +336,7 @@ def test_the_emergency_stop_ends_the_run_and_resets_now() -> None:
 def test_before_close_a_jog_line_in_flight_is_cancelled_after_its_ok() -> None:
     rig = Rig()
     machine = Machine(rig)
-    machine.jogs.start((0.0, 0.0), (1.0, 0.0), 300.0, deadline=rig.now + 10.0)
+    machine.jogs.start((0.0, 0.0), (1.0, 0.0), 300.0, deadline=rig.now + 10.0, now=machine.rig.now)
     machine.run(0.3)
     assert machine.jogs.line_in_flight
     waits = machine.motion.before_close(

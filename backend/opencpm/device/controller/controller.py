@@ -585,7 +585,8 @@ class Controller:
         with self._lock:
             self._require_jog_allowed(continuous=False)
             self._state.hold_reason = ""
-            request = self._jogs.step(self._jogs.base(self._grbl.state is G.JOG), dx, dy, feed)
+            base = self._jogs.base(self._grbl.state is G.JOG)
+            request = self._jogs.step(base, dx, dy, feed, now=time.monotonic())
             if request.line is not None:
                 self._state.update("jog")
         self._dispatch_if_idle_thread()
@@ -604,11 +605,13 @@ class Controller:
         with self._lock:
             self._require_jog_allowed(continuous=True)
             self._state.hold_reason = ""
+            now = time.monotonic()
             self._jogs.start(
                 self._jogs.base(self._grbl.state is G.JOG),
                 (dir_x / norm, dir_y / norm),
                 feed,
-                time.monotonic() + self.jog_keepalive_s,
+                now + self.jog_keepalive_s,
+                now=now,
             )
             self._state.update("jog")
         self._dispatch_if_idle_thread()

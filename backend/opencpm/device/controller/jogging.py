@@ -27,14 +27,13 @@ The rules it keeps (docs/grbl.md#jogging, docs/grbl.md#the-ghost-jog):
   planned end; the jog is over at the first report, requested after the cancel, that no longer
   says Jog.
 
-Plain object: not thread-safe, called under the controller's lock, writing through
+Plain object: not thread-safe, called under the controller's lock, given `now`, writing through
 `write(bytes)`; lines go through the controller's `LineChannel` (character counting).
 """
 
 from __future__ import annotations
 
 import math
-import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -195,7 +194,7 @@ class JogPump:
 
     # ---- commands ----------------------------------------------------------------------------
 
-    def step(self, base: Point, dx: float, dy: float, feed: float) -> JogRequest:
+    def step(self, base: Point, dx: float, dy: float, feed: float, *, now: float) -> JogRequest:
         """Queue a jog by (dx, dy) from `base`, clamped; sent when no line is in flight."""
         requested = (base[0] + dx, base[1] + dy)
         target = self._clamped(base, requested)
@@ -204,7 +203,7 @@ class JogPump:
         if line is not None:
             self._pending.extend(self._pieces(JogLine(line, base, target), feed))
             self.target = target
-            self.pump()
+            self.pump(now)
         return JogRequest(requested, target, clamped, line)
 
     def _pieces(self, jog: JogLine, feed: float) -> list[JogLine]:
@@ -248,11 +247,13 @@ class JogPump:
             self._gate.motions.append(motion)
         return pieces
 
-    def start(self, base: Point, direction: Point, feed: float, deadline: float) -> None:
+    def start(
+        self, base: Point, direction: Point, feed: float, deadline: float, *, now: float
+    ) -> None:
         """Start a hold-to-run jog from `base` along the unit vector `direction`."""
         self.target = base
         self.hold_to_run = HoldToRun(direction, feed, deadline)
-        self.pump()
+        self.pump(now)
 
     def keep_alive(self, deadline: float) -> None:
         jog = self.hold_to_run
@@ -282,12 +283,11 @@ class JogPump:
         else:
             self.drop()
 
-    def pump(self, now: float | None = None) -> None:
+    def pump(self, now: float) -> None:
         """Send the next jog line if none is unacknowledged (docs/grbl.md#the-ghost-jog) and,
         for a step jog's piece, if the bound lets it through."""
         if self._in_flight is not None or self.cancel_pending or not self._link_up():
             return
-        now = time.monotonic() if now is None else now
         jog = self.hold_to_run
         if not self._pending and jog is not None and not jog.released:
             base = self.target or self.base(grbl_jogging=False)
@@ -380,12 +380,9 @@ class JogPump:
             # this `ok` that no longer says Jog.
             self._idle_ticket = self._poller.next_ticket()
 
-    def on_report(
-        self, grbl_jogging: bool, status: Status | None = None, now: float | None = None
-    ) -> None:
+    def on_report(self, grbl_jogging: bool, status: Status | None = None, *, now: float) -> None:
         """A status report arrived (after the poller took it). `status` feeds the bound's
         gate (its `Bf:` says how much of the pieces sent GRBL has run)."""
-        now = time.monotonic() if now is None else now
         if status is not None and self._gate is not None:
             self._gate.on_status(status, now)
         ticket = self._idle_ticket

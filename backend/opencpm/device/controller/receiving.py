@@ -158,7 +158,7 @@ class Receiver:
         # A clean stop resets only once a report asked for after the hold shows it complete.
         self._stops.on_report(status)
         self._runs.on_status(status, now)
-        self._jogs.on_report(status.state is G.JOG, status, now)
+        self._jogs.on_report(status.state is G.JOG, status, now=now)
         if tracked is not None and self._link.up:
             state = self._state.derive()
             self._emit(status_event(state, status, tracked, self._grbl.overrides))
