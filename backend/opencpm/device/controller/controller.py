@@ -530,7 +530,7 @@ class Controller:
                     f"the feed override can go up to {ceiling} % here: faster than that was not "
                     "proven against the patient's and the machine's feed limits"
                 )
-            self._write_locked(feed_override_bytes(percent))
+            self._link.write(feed_override_bytes(percent))
             self._poll_now_locked()
 
     def fresh_position(self, timeout: float = FRESH_STATUS_WAIT_S) -> PositionReport:
@@ -709,13 +709,9 @@ class Controller:
         if not self._wait_fresh_status(FRESH_STATUS_WAIT_S):
             raise PositionUntrusted(f"cannot {what}: the machine did not report its position")
 
-    def _write_locked(self, data: bytes) -> None:
-        self._link.write(data)
-
-    def _poll_now_locked(self, force: bool = False) -> int:
-        """Ask for a status report now (polling.py): `force`, a report to a `?` sent from now
-        on (a report to a `?` sent before a hold must not count as showing the hold)."""
-        return self._poller.request(time.monotonic(), force=force)
+    def _poll_now_locked(self) -> None:
+        """Hurry the next status report (polling.py): what a command changed shows at once."""
+        self._poller.request(time.monotonic())
 
     def _start_run_locked(self, stream: ProgramStream, max_feed_override: int = 100) -> None:
         self._state.hold_reason = ""
