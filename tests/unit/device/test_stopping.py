@@ -10,6 +10,7 @@ from opencpm.device.controller.jogging import JogLine, JogPump
 from opencpm.device.controller.polling import StatusPoller
 from opencpm.device.controller.running import Runs
 from opencpm.device.controller.stopping import HOLD_TIMEOUT_S, MotionStops, StopSequence
+from opencpm.device.errors import NotConnected
 from opencpm.device.events import DeviceEvent, Outcome
 from opencpm.device.protocol import Alarm, Banner, Error, GrblState, Ok, PositionTracker, Status
 from opencpm.device.streamer import LineChannel, StreamTag
@@ -361,6 +362,56 @@ def test_before_close_a_run_is_stopped_cleanly_or_only_held_when_stuck() -> None
     assert stuck_free.stops.waiting_for_hold and not stuck_free.runs.active
     stuck_free.run(2.0)
     assert stuck_free.alarms == [] and b"\x18" in stuck_free.rig.written
+
+
+def test_close_halts_a_jog_line_left_unanswered_and_nothing_once_its_ok_came() -> None:
+    rig = Rig()
+    machine = Machine(rig)
+    machine.jogs.start((0.0, 0.0), (1.0, 0.0), 300.0, deadline=rig.now + 10.0, now=rig.now)
+    machine.run(0.3)
+    assert machine.jogs.line_in_flight
+    waits = machine.motion.close(
+        rig.now, machine.state, machine.substate, link_up=True, stuck=False, timeout_s=4.0
+    )
+    assert waits is True and b"\x85" not in rig.written
+    # No `ok` read yet: the line must never run.
+    assert machine.motion.halt_unanswered_jog(link_up=True)
+    assert rig.written.endswith(b"!\x18") and machine.stops.expected_reset == "emergency"
+    answered = Machine(Rig())
+    answered.jogs.start((0.0, 0.0), (1.0, 0.0), 300.0, deadline=answered.rig.now + 10, now=0.0)
+    answered.run(0.3)
+    assert answered.motion.close(
+        answered.rig.now, answered.state, answered.substate, link_up=True, stuck=False, timeout_s=4
+    )
+    answered.run(0.5)  # the `ok`, then 0x85
+    written = len(answered.rig.written)
+    assert not answered.motion.halt_unanswered_jog(link_up=True)
+    assert len(answered.rig.written) == written and b"\x18" not in answered.rig.written
+
+
+def test_close_without_a_link_or_with_a_failing_port_sends_nothing_and_says_so() -> None:
+    machine = a_gated_line_just_answered()
+    rig = machine.rig
+    written = len(rig.written)
+    assert (
+        machine.motion.close(
+            rig.now, machine.state, machine.substate, link_up=False, stuck=False, timeout_s=4.0
+        )
+        is None
+    )
+    assert len(rig.written) == written and machine.runs.active  # the caller halts the run
+
+    def broken(data: bytes) -> None:
+        raise NotConnected("m: the port is gone")
+
+    failing = MotionStops(StopSequence(broken, machine.poller), machine.jogs, machine.runs)
+    assert (
+        failing.close(
+            rig.now, machine.state, machine.substate, link_up=True, stuck=False, timeout_s=4.0
+        )
+        is None
+    )
+    assert not failing.halt_unanswered_jog(link_up=False)
 
 
 def test_the_resume_after_a_hold_starts_grbl_again_and_unpauses_the_run() -> None:

@@ -197,33 +197,36 @@ class Controller:
         self._thread.start()
 
     def close(self) -> None:
-        """Stop the I/O thread and release the port. Nothing is left to move unattended:
-        - a run is stopped cleanly (hold, Hold:0, soft reset: the planner is empty and the
-          position kept), waited for up to CLOSE_STOP_WAIT_S; if that cannot finish (no
-          answer), the machine is at least held. The run ends with outcome `stopped`;
-        - a clean stop already under way (e.g. after Ctrl-C) is waited for the same way;
-        - a jog is cancelled the ghost-free way (0x85 after the in-flight jog line's `ok`,
-          waited for briefly); if that `ok` does not come, `!` and a soft reset make sure the
-          line never runs (the position is then lost, as after any reset in motion)."""
-        wait_for_jog = False
+        """Stop the I/O thread and release the port. Nothing is left to move unattended: a run
+        is stopped cleanly and a jog cancelled the ghost-free way (`MotionStops.close` and
+        `MotionStops.halt_unanswered_jog`: which bytes, in which order). A stop of a run, or one
+        already under way (e.g. after Ctrl-C), is waited for up to CLOSE_STOP_WAIT_S, the jog
+        line's `ok` up to CLOSE_JOG_WAIT_S; the run ends with outcome `stopped`."""
         with self._lock:
-            if self._link.up:
-                try:
-                    wait_for_jog = self._motion.before_close(
-                        time.monotonic(),
-                        self._grbl.state,
-                        self._grbl.substate,
-                        stuck=self._state.current in (S.ALARM, S.CONNECTING),
-                        # The reset fallback (no Hold:0 in time) must still fit in the wait.
-                        timeout_s=CLOSE_STOP_WAIT_S - 1.0,
-                    )
-                    if self._stops.stopping:
-                        self._state.update("stopping")
-                except NotConnected:
-                    wait_for_jog = False
-                self._runs.halt(Outcome.STOPPED, "the controller was closed", time.monotonic())
+            now = time.monotonic()
+            wait_for_jog = self._motion.close(
+                now,
+                self._grbl.state,
+                self._grbl.substate,
+                link_up=self._link.up,
+                stuck=self._state.current in (S.ALARM, S.CONNECTING),
+                # The reset fallback (no Hold:0 in time) must still fit in the wait.
+                timeout_s=CLOSE_STOP_WAIT_S - 1.0,
+            )
+            if wait_for_jog is not None and self._stops.stopping:
+                self._state.update("stopping")
+            self._runs.halt(Outcome.STOPPED, "the controller was closed", now)
         if wait_for_jog:
-            self._finish_jog_cancel_before_close()
+            if self._waits_allowed() and self._thread_alive():
+                self._wait_for(
+                    lambda: True if not self._jogs.cancel_pending or not self._link.up else None,
+                    CLOSE_JOG_WAIT_S,
+                )
+            with self._lock:
+                if self._motion.halt_unanswered_jog(link_up=self._link.up):
+                    self._trust.lose_position(
+                        "the controller was closed while a jog line was unanswered"
+                    )
         if self._waits_allowed():
             self.wait_stopped(CLOSE_STOP_WAIT_S)
         self._closing.set()
@@ -248,21 +251,6 @@ class Controller:
             return False if not self._link.up or not self._thread_alive() else None
 
         return self._wait_for(stopped, timeout, interval=0.01) or False
-
-    def _finish_jog_cancel_before_close(self) -> None:
-        if self._waits_allowed() and self._thread_alive():
-            self._wait_for(
-                lambda: True if not self._jogs.cancel_pending or not self._link.up else None,
-                CLOSE_JOG_WAIT_S,
-            )
-        with self._lock:
-            if not self._jogs.cancel_pending or not self._link.up:
-                return
-            try:
-                self._stops.halt_unanswered()
-            except NotConnected:
-                return
-            self._trust.lose_position("the controller was closed while a jog line was unanswered")
 
     def __enter__(self) -> Controller:
         self.start()

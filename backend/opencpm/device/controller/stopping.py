@@ -19,8 +19,8 @@ GRBL's rules (docs/grbl.md#feed-hold-resume-and-soft-reset) and the ones this mo
   an operator's stop from a reset nobody asked for (a power glitch), which loses the position.
 
 `MotionStops` applies them to what is under way (docs/safety.md#clean-stop): the operator's
-hold and its resume, clean stop and emergency stop, and the stop before the port closes, each
-deciding from the run (running.py), the jog (jogging.py) and the last report whether GRBL may
+hold and its resume, clean stop and emergency stop, and the stop before the port closes (`close`,
+then `halt_unanswered_jog` if the jog cancel's `ok` never came), each deciding from the run (running.py), the jog (jogging.py) and the last report whether GRBL may
 be moving:
 - Lines of ours in GRBL's buffer start moving even if the last report said Idle, and with a
   LineGate every line sent may be answered while its blocks still wait in the planner (the
@@ -39,6 +39,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Literal
 
+from ..errors import NotConnected
 from ..events import Outcome
 from ..protocol import GrblState, Realtime, Status, grbl_moving
 from .jogging import JogPump
@@ -285,3 +286,34 @@ class MotionStops:
                 return False
             self.clean_stop(now, "the controller was closed", state, substate, timeout_s=timeout_s)
         return False
+
+    def close(
+        self,
+        now: float,
+        state: GrblState | None,
+        substate: int | None,
+        *,
+        link_up: bool,
+        stuck: bool,
+        timeout_s: float,
+    ) -> bool | None:
+        """`before_close` while the link is up: True when the jog cancel waits for its `ok`;
+        None when nothing could be sent (no link, or the port failed on the way)."""
+        if not link_up:
+            return None
+        try:
+            return self.before_close(now, state, substate, stuck=stuck, timeout_s=timeout_s)
+        except NotConnected:
+            return None
+
+    def halt_unanswered_jog(self, *, link_up: bool) -> bool:
+        """After `close` and a wait for the in-flight jog line's `ok`: if the cancel still waits
+        for it, `!` then 0x18 so that the line never runs. True when they went out (the position
+        is then lost, as after any reset in motion)."""
+        if not self._jogs.cancel_pending or not link_up:
+            return False
+        try:
+            self.stops.halt_unanswered()
+        except NotConnected:
+            return False
+        return True
