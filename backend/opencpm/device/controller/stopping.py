@@ -19,9 +19,9 @@ GRBL's rules (docs/grbl.md#feed-hold-resume-and-soft-reset) and the ones this mo
   an operator's stop from a reset nobody asked for (a power glitch), which loses the position.
 
 `MotionStops` applies them to what is under way (docs/safety.md#clean-stop): the operator's
-hold and its resume, clean stop and emergency stop, and the stop before the port closes (`close`,
-then `halt_unanswered_jog` if the jog cancel's `ok` never came), each deciding from the run (running.py), the jog (jogging.py) and the last report whether GRBL may
-be moving:
+hold and its resume, clean stop and emergency stop, and the stop before the port closes
+(`close`, then `halt_unanswered_jog` if the jog cancel's `ok` never came), each deciding from
+the run (running.py), the jog (jogging.py) and the last report whether GRBL may be moving:
 - Lines of ours in GRBL's buffer start moving even if the last report said Idle, and with a
   LineGate every line sent may be answered while its blocks still wait in the planner (the
   last report, from while the run waited at the gate, said Idle). So once a run or a jog has
