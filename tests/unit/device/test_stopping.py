@@ -414,6 +414,20 @@ def test_close_without_a_link_or_with_a_failing_port_sends_nothing_and_says_so()
     assert not failing.halt_unanswered_jog(link_up=False)
 
 
+def test_a_run_report_with_nothing_of_ours_under_way_is_stale_until_a_run_or_jog_starts() -> None:
+    rig = Rig()
+    machine = Machine(rig)
+    assert machine.state is GrblState.IDLE and not machine.runs.active
+    # A report from before the last run ended still says Run: a fresh one is asked first.
+    assert machine.motion.stale_run(GrblState.RUN)
+    assert not machine.motion.stale_run(GrblState.IDLE)
+    assert not machine.motion.stale_run(GrblState.JOG)
+    machine.jogs.start((0.0, 0.0), (1.0, 0.0), 300.0, deadline=rig.now + 10.0, now=rig.now)
+    assert not machine.motion.stale_run(GrblState.RUN)  # our jog may be what moves
+    ran = a_gated_line_just_answered()
+    assert ran.runs.active and not ran.motion.stale_run(GrblState.RUN)
+
+
 def test_the_resume_after_a_hold_starts_grbl_again_and_unpauses_the_run() -> None:
     machine = a_gated_line_just_answered()
     rig = machine.rig

@@ -365,17 +365,12 @@ class Controller:
         self._dispatch_if_idle_thread()
 
     def hold(self, reason: str | None = None) -> None:
-        """Feed hold: decelerate and keep the position. While jogging: cancel the jog."""
+        """Feed hold: decelerate and keep the position. While jogging: cancel the jog. A report
+        saying Run with nothing of ours under way is refreshed first (`MotionStops.stale_run`);
+        which bytes go out is `MotionStops.hold`."""
         with self._lock:
             self._require_connected()
-            # With no run or jog of ours, a report saying Run is one from before the last run
-            # ended: a `!` sent to an idle GRBL would suspend it in Hold:0 until someone stops
-            # it. Ask first (where waiting is possible; elsewhere holding is the safe side).
-            stale_run = (
-                self._grbl.state is G.RUN
-                and not self._jog_active_locked()
-                and not self._runs.active
-            )
+            stale_run = self._motion.stale_run(self._grbl.state)
         if stale_run and self._waits_allowed():
             self._wait_fresh_status(FRESH_STATUS_WAIT_S)
         with self._lock:
@@ -613,7 +608,7 @@ class Controller:
     def jog_release(self) -> None:
         """End a hold-to-run (or any) jog: 0x85 after the last jog line's `ok`. Idempotent."""
         with self._lock:
-            if self._jog_active_locked():
+            if self._motion.jogging(self._grbl.state):
                 self._jogs.cancel(time.monotonic())
         self._dispatch_if_idle_thread()
 
@@ -709,9 +704,6 @@ class Controller:
         self._pump_locked()
 
     # ---- jog internals ---------------------------------------------------------------------
-
-    def _jog_active_locked(self) -> bool:
-        return self._jogs.active(self._grbl.state is G.JOG)
 
     def _confirm_jog_base(self) -> None:
         """Jog lines are relative (G91) and clamped from their base: when the base is the

@@ -207,6 +207,13 @@ class MotionStops:
             or (run is not None and run.started is not None)
         )
 
+    def stale_run(self, state: GrblState | None) -> bool:
+        """The last report says Run with no run or jog of ours: it is one from before the last
+        run ended, and a `!` sent to an idle GRBL would suspend it in Hold:0 until someone
+        stops it. The caller asks for a fresh report before `hold` (where waiting is possible;
+        elsewhere holding is the safe side)."""
+        return state is GrblState.RUN and not self.jogging(state) and not self._runs.active
+
     def hold(
         self, now: float, state: GrblState | None, substate: int | None, *, silent: bool
     ) -> None:
