@@ -89,6 +89,20 @@ def test_motion_judged_by_its_start_starts_inside_the_allowed_box() -> None:
         require_inside(box, (10.05, 0.0, 0.0), "go to zero", 0.02)
 
 
+def test_the_allowed_box_judges_the_start_with_its_own_box_and_tolerance() -> None:
+    allowed = AllowedBox(PROFILE)
+    tolerance = allowed.tolerance
+    allowed.require_at_start((-10.0 + tolerance, 5.0, 0.0), (-10.0, 5.0))
+    with pytest.raises(NotAtProgramStart, match="checked from X-10.000 Y5.000"):
+        allowed.require_at_start((-10.0 + 2 * tolerance, 5.0, 0.0), (-10.0, 5.0))
+    allowed.narrow(Box(x_min=-10.0, x_max=10.0, y_min=-10.0, y_max=10.0))
+    allowed.require_inside((10.0 + tolerance, 0.0, 0.0), "go to zero")
+    with pytest.raises(PositionUntrusted, match="cannot go to zero: .*outside the allowed"):
+        allowed.require_inside((10.0 + 3 * tolerance, 0.0, 0.0), "go to zero")  # narrowed
+    allowed.narrow(None)
+    allowed.require_inside((10.0 + 3 * tolerance, 0.0, 0.0), "go to zero")  # the default box
+
+
 def test_the_default_box_is_travel_within_both_sides_anatomical_caps() -> None:
     box = default_allowed_box(PROFILE)
     assert (box.x_min, box.x_max) == pytest.approx((-126.249, 126.249), abs=1e-3)

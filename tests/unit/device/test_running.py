@@ -288,6 +288,12 @@ def test_with_a_bound_a_long_program_move_and_the_move_to_zero_are_cut() -> None
     assert zero.label == "go to zero" and zero.lines_total > 1 and zero.start == (-40.0, 0.0)
 
 
+def test_the_move_to_zero_starts_from_the_reported_work_position() -> None:
+    slot = Slot(Rig())
+    assert slot.runs.go_to_zero_stream((-40.0, 5.0, 2.0), 300.0).start == (-40.0, 5.0)
+    assert slot.runs.go_to_zero_stream(None, 300.0).start == (0.0, 0.0)  # nothing reported
+
+
 def test_with_a_bound_a_move_to_zero_too_slow_to_cut_is_refused() -> None:
     rig = Rig()
     slot = Slot(rig, bound_s=0.2)

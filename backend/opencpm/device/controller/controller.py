@@ -80,12 +80,7 @@ from ..events import (
 )
 from ..streamer import ProgramStream
 from ..transport import DEFAULT_BAUD, Transport
-from .guards import (
-    require_at_start,
-    require_inside,
-    require_jog_allowed,
-    require_ready_to_move,
-)
+from .guards import require_jog_allowed, require_ready_to_move
 from .handshake import RESET_BANNER_WAIT_S
 from .jogging import JogRequest, capped_feed
 from .lifecycle import Lifecycle
@@ -337,10 +332,8 @@ class Controller:
         self._require_fresh_position("run a program")
         with self._lock:
             self._require_ready_to_move("run a program")
-            require_at_start(self._grbl.tracker.work, start, self._box.tolerance)
-            require_inside(
-                self.allowed_box(), self._grbl.tracker.work, "run a program", self._box.tolerance
-            )
+            self._box.require_at_start(self._grbl.tracker.work, start)
+            self._box.require_inside(self._grbl.tracker.work, "run a program")
             stream.check_fits(self._channel.rx_size)
             self._start_run_locked(stream, max_feed_override)
         self._dispatch_if_idle_thread()
@@ -356,12 +349,8 @@ class Controller:
         self._require_fresh_position("go to zero")
         with self._lock:
             self._require_ready_to_move("go to zero")
-            require_inside(
-                self.allowed_box(), self._grbl.tracker.work, "go to zero", self._box.tolerance
-            )
-            work = self._grbl.tracker.work
-            start = (0.0, 0.0) if work is None else (work[0], work[1])
-            self._start_run_locked(self._runs.go_to_zero_stream(start, feed))
+            self._box.require_inside(self._grbl.tracker.work, "go to zero")
+            self._start_run_locked(self._runs.go_to_zero_stream(self._grbl.tracker.work, feed))
         self._dispatch_if_idle_thread()
 
     def hold(self, reason: str | None = None) -> None:

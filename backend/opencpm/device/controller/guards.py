@@ -107,6 +107,14 @@ class AllowedBox:
         """Restrict to `box` (kept inside the travel); None: back to the default box."""
         self._narrowed = None if box is None else box.intersect(self._travel)
 
+    def require_at_start(self, work: Position | None, start: Point) -> None:
+        """`require_at_start` within this box's tolerance."""
+        require_at_start(work, start, self.tolerance)
+
+    def require_inside(self, work: Position | None, what: str) -> None:
+        """`require_inside` this box, within its tolerance."""
+        require_inside(self.box, work, what, self.tolerance)
+
 
 def require_ready_to_move(state: ControllerState, trust: Trust, what: str) -> None:
     """A run or go to zero (`what`) starts only from idle, with the firmware's settings

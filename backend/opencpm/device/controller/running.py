@@ -264,9 +264,11 @@ class Runs:
             raise ProgramRejected("the program has no lines to send")
         return stream
 
-    def go_to_zero_stream(self, start: Point, feed: float) -> ProgramStream:
-        """The straight move from `start` to the workpiece zero at `feed` (already capped), cut
-        for the bound; InvalidState when a single motor step at that feed outlasts it."""
+    def go_to_zero_stream(self, work: Sequence[float] | None, feed: float) -> ProgramStream:
+        """The straight move from `work` (the reported work position; None: taken as the zero)
+        to the workpiece zero at `feed` (already capped), cut for the bound; InvalidState when
+        a single motor step at that feed outlasts it."""
+        start = (0.0, 0.0) if work is None else (work[0], work[1])
         lines = [f"G21G90G1X0Y0F{format_number(feed)}"]
         if self._bound_s is not None:
             # One move of up to ~40 s at a jog's feed: cut for the motion-ahead bound.
