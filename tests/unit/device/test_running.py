@@ -238,6 +238,26 @@ def test_the_slot_holds_one_run_and_keeps_how_the_last_one_ended() -> None:
     assert slot.endings == 1 and slot.runs.last is last
 
 
+def test_the_feed_override_goes_above_100_only_within_the_runs_proven_headroom() -> None:
+    rig = Rig()
+    slot = Slot(rig)
+    with pytest.raises(InvalidState, match="up to 100 %"):
+        slot.runs.set_feed_override(101)  # nothing runs
+    assert rig.written == b""
+    slot.runs.set_feed_override(50)  # slowing down is always allowed
+    assert rig.written == feed_override_bytes(50) and rig.sim.planner.feed_override == 50
+    stream = slot.runs.program_stream(
+        ["G1X-2F600"], None, None, label="p", send_and_wait=False, start=(0.0, 0.0)
+    )
+    slot.runs.start(stream, max_feed_override=130)
+    written = len(rig.written)
+    with pytest.raises(InvalidState, match="up to 130 %"):
+        slot.runs.set_feed_override(131)
+    assert len(rig.written) == written
+    slot.runs.set_feed_override(130)
+    assert rig.written.endswith(feed_override_bytes(130)) and rig.sim.planner.feed_override == 130
+
+
 def test_a_halted_run_sends_nothing_more_and_its_late_answers_only_count() -> None:
     rig = Rig()
     slot = Slot(rig)

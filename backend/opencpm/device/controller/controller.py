@@ -87,7 +87,7 @@ from .lifecycle import Lifecycle
 from .line_commands import LineCommands
 from .parts import build_parts
 from .receiving import Receiver, pump
-from .running import LineGate, feed_override_bytes
+from .running import LineGate
 from .snapshot import ControllerSnapshot, PositionReport, controller_snapshot, position_report
 
 S = ControllerState
@@ -496,13 +496,7 @@ class Controller:
             raise InvalidState("the feed override must be a whole percentage from 10 to 200")
         with self._lock:
             self._require_connected()
-            ceiling = self._runs.feed_override_ceiling()
-            if percent > ceiling:
-                raise InvalidState(
-                    f"the feed override can go up to {ceiling} % here: faster than that was not "
-                    "proven against the patient's and the machine's feed limits"
-                )
-            self._link.write(feed_override_bytes(percent))
+            self._runs.set_feed_override(percent)
             self._poll_now_locked()
 
     def fresh_position(self, timeout: float = FRESH_STATUS_WAIT_S) -> PositionReport:

@@ -331,6 +331,18 @@ class Runs:
         run = self.current
         return run.max_feed_override if run is not None else 100
 
+    def set_feed_override(self, percent: int) -> None:
+        """Write the realtime bytes that set GRBL's feed override to `percent`
+        (`feed_override_bytes`); InvalidState above `feed_override_ceiling`, with nothing
+        written: faster than that was not proven."""
+        ceiling = self.feed_override_ceiling()
+        if percent > ceiling:
+            raise InvalidState(
+                f"the feed override can go up to {ceiling} % here: faster than that was not "
+                "proven against the patient's and the machine's feed limits"
+            )
+        self._write(feed_override_bytes(percent))
+
     def snapshot(self, now: float) -> ProgramSnapshot | None:
         run = self.current
         return None if run is None else run.snapshot(now)
