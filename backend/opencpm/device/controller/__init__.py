@@ -2,8 +2,10 @@
 
 Callers (the machine manager, the CLI, tests) import from here; the modules are the inside:
 
-    controller.py   the Controller: lock, I/O thread, events, the public commands (check, then
+    controller.py   the Controller: lock, I/O thread, the public commands (check, then
                     delegate)
+    delivery.py     EventDelivery: the events queued under the lock, delivered in order
+                    outside it to the subscribers (the one part that takes the lock itself)
     parts.py        Parts: the state objects as one value, for the objects that drive several
                     of them (receiving.py, lifecycle.py); build_parts wires them, for the
                     controller and its unit tests alike

@@ -38,7 +38,7 @@ How it works. One I/O thread per machine reads the port, hands each line to the 
 objects called under one lock (the package docstring lists them). This class owns the lock,
 the thread, the events and the checks. Commands from other threads write to the port directly
 under the same lock, so a hold or an emergency stop goes out at once. Events are queued under
-the lock and delivered by the I/O thread, in order, outside the lock.
+the lock and delivered by the I/O thread, in order, outside the lock (delivery.py).
 
 The safety rules this class keeps across its parts, each with where it is enforced and the test
 that shows it: docs/safety.md#link-loss-and-reconnect, docs/safety.md#fresh-status-reports,
@@ -50,11 +50,9 @@ docs/safety.md#shutdown; the sender bugs they prevent: docs/grbl.md#sender-bugs-
 
 from __future__ import annotations
 
-import logging
 import math
 import threading
 import time
-from collections import deque
 from collections.abc import Callable, Sequence
 from typing import Any, TypeVar
 
@@ -72,7 +70,6 @@ from ..errors import (
 )
 from ..events import (
     ControllerState,
-    DeviceEvent,
     MessageEvent,
     Outcome,
     ProgramFinished,
@@ -80,6 +77,7 @@ from ..events import (
 )
 from ..streamer import ProgramStream
 from ..transport import DEFAULT_BAUD, Transport
+from .delivery import Callback, EventDelivery
 from .guards import require_jog_allowed, require_ready_to_move
 from .handshake import RESET_BANNER_WAIT_S
 from .jogging import JogRequest, capped_feed
@@ -92,7 +90,6 @@ from .snapshot import ControllerSnapshot, PositionReport, controller_snapshot, p
 
 S = ControllerState
 G = p.GrblState
-_log = logging.getLogger(__name__)
 
 DEFAULT_JOG_FEED_CAP = 300.0  # mm/min: manual moves with a patient on the machine stay slow
 # A hold-to-run jog lives only while its keep-alives (jog_continue, every 250 ms from the
@@ -106,7 +103,6 @@ FRESH_STATUS_WAIT_S = 1.0  # run / go to zero: how long to wait for a report req
 CLOSE_STOP_WAIT_S = 5.0  # close(): how long a clean stop of a run may take (decelerate + reset)
 BACKOFF_S = (0.2, 0.5, 1.0, 2.0, 5.0)
 
-Callback = Callable[[DeviceEvent], None]
 _T = TypeVar("_T")
 
 
@@ -145,8 +141,7 @@ class Controller:
         )
         self._transport = Transport(port_url, baud)
         self._lock = threading.RLock()
-        self._events: deque[DeviceEvent] = deque()
-        self._subscribers: list[Callback] = []
+        self._delivery = EventDelivery(name, self._lock)
         self._thread: threading.Thread | None = None
         self._closing = threading.Event()
         self._connected_event = threading.Event()
@@ -159,7 +154,7 @@ class Controller:
             port_url=port_url,
             write=self._transport.write,
             clock=time.monotonic,
-            emit=self._emit_locked,
+            emit=self._delivery.emit,
             poll_interval=self.poll_interval,
             silence_timeout_s=silence_timeout_s,
             line_gate=line_gate,
@@ -233,7 +228,7 @@ class Controller:
             self._thread = None
             self._link.up = False
             self._state.set(S.DISCONNECTED, "closed")
-        self._dispatch()
+        self._delivery.dispatch()
 
     def wait_stopped(self, timeout: float) -> bool:
         """Block until a clean stop or an emergency stop under way has finished (the hold
@@ -260,15 +255,8 @@ class Controller:
         return self._transport.simulator
 
     def subscribe(self, callback: Callback) -> Callable[[], None]:
-        with self._lock:
-            self._subscribers.append(callback)
-
-        def unsubscribe() -> None:
-            with self._lock:
-                if callback in self._subscribers:
-                    self._subscribers.remove(callback)
-
-        return unsubscribe
+        """callback(event) for every later event, on the controller's thread (delivery.py)."""
+        return self._delivery.subscribe(callback)
 
     def wait_connected(self, timeout: float) -> bool:
         """True once connected; False after `timeout`, or as soon as a controller without
@@ -371,7 +359,7 @@ class Controller:
             self._motion.hold(
                 time.monotonic(), self._grbl.state, self._grbl.substate, silent=self._link.silent
             )
-            self._emit_locked(
+            self._delivery.emit(
                 MessageEvent(text=f"hold: {self._state.hold_reason}", level="warning")
             )
             self._poll_now_locked()
@@ -424,7 +412,7 @@ class Controller:
         with self._lock:
             self._require_connected()
             self._motion.emergency_stop(time.monotonic())
-            self._emit_locked(MessageEvent(text="emergency stop", level="warning"))
+            self._delivery.emit(MessageEvent(text="emergency stop", level="warning"))
             self._state.update("emergency stop")
         self._dispatch_if_idle_thread()
 
@@ -463,7 +451,7 @@ class Controller:
         with self._lock:
             self._trust.restore_position()
             self._jogs.target = None  # a base in the old coordinates
-            self._emit_locked(MessageEvent(text="work zero set at the current position"))
+            self._delivery.emit(MessageEvent(text="work zero set at the current position"))
         self._dispatch_if_idle_thread()
         self._wait_fresh_status()
 
@@ -474,7 +462,7 @@ class Controller:
             if self._state.current is S.ALARM:
                 raise InvalidState("unlock the machine first")
             self._trust.restore_position()
-            self._emit_locked(MessageEvent(text="position confirmed by the operator"))
+            self._delivery.emit(MessageEvent(text="position confirmed by the operator"))
         self._dispatch_if_idle_thread()
 
     def acknowledge_settings(self) -> None:
@@ -482,7 +470,7 @@ class Controller:
         with self._lock:
             self._trust.acknowledged = True
             if self._trust.mismatch:
-                self._emit_locked(
+                self._delivery.emit(
                     MessageEvent(text="firmware settings mismatch acknowledged", level="warning")
                 )
         self._dispatch_if_idle_thread()
@@ -707,36 +695,13 @@ class Controller:
         if found == "report":
             self._require_fresh_position("jog")
 
-    # =========================================================================================
-    # events and state
-    # =========================================================================================
-
-    def _emit_locked(self, event: DeviceEvent) -> None:
-        if not event.machine:
-            object.__setattr__(event, "machine", self.name)
-        self._events.append(event)
-
-    def _dispatch(self) -> None:
-        """Deliver queued events in order, outside the lock."""
-        while True:
-            with self._lock:
-                if not self._events:
-                    return
-                event = self._events.popleft()
-                subscribers = list(self._subscribers)
-            for callback in subscribers:
-                try:
-                    callback(event)
-                except Exception:  # a broken subscriber must not stop the machine's thread
-                    _log.exception(
-                        "%s: event subscriber failed on %s", self.name, type(event).__name__
-                    )
+    # ---- events ----------------------------------------------------------------------------
 
     def _dispatch_if_idle_thread(self) -> None:
         """Events from commands are delivered by the I/O thread; without one (not started,
         or closed) deliver them here so that nothing is lost."""
         if self._thread is None or self._thread is threading.current_thread():
-            self._dispatch()
+            self._delivery.dispatch()
 
     # =========================================================================================
     # the I/O thread
@@ -753,20 +718,20 @@ class Controller:
                 self._on_link_lost(str(error))
             except Exception as error:  # never let the thread die silently
                 self._on_link_lost(f"internal error: {error!r}")
-            self._dispatch()
+            self._delivery.dispatch()
             if self._closing.is_set() or not self.reconnect:
                 break
             delay = BACKOFF_S[min(attempt, len(BACKOFF_S) - 1)]
             attempt += 1
             with self._lock:
-                self._emit_locked(Reconnecting(attempt=attempt, delay_s=delay))
-            self._dispatch()
+                self._delivery.emit(Reconnecting(attempt=attempt, delay_s=delay))
+            self._delivery.dispatch()
             if self._closing.wait(delay):
                 break
         with self._lock:
             self._link.connecting = False
             self._state.set(S.DISCONNECTED, "closed" if self._closing.is_set() else "gave up")
-        self._dispatch()
+        self._delivery.dispatch()
 
     def _read_and_handle(self) -> None:
         lines = self._transport.read_lines()
@@ -784,7 +749,7 @@ class Controller:
             self._lifecycle.opening()
             self._transport.open()
             handshake = self._lifecycle.opened(self._transport.resolved_port, time.monotonic())
-        self._dispatch()
+        self._delivery.dispatch()
         try:
             while not handshake.done:
                 if self._closing.is_set():
@@ -792,21 +757,21 @@ class Controller:
                 self._read_and_handle()
                 with self._lock:
                     handshake.tick(time.monotonic())
-                self._dispatch()
+                self._delivery.dispatch()
         finally:
             with self._lock:
                 self._connection.end()
         with self._lock:
             self._lifecycle.established(handshake.firmware, self.port_url, time.monotonic())
         self._connected_event.set()
-        self._dispatch()
+        self._delivery.dispatch()
 
     def _serve(self) -> None:
         while not self._closing.is_set():
             self._read_and_handle()
             with self._lock:
                 self._lifecycle.tick(time.monotonic())
-            self._dispatch()
+            self._delivery.dispatch()
 
     def _pump_locked(self) -> None:
         pump(self._link, self._runs, self._jogs, time.monotonic())
