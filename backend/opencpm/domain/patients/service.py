@@ -18,6 +18,7 @@ unlinked patient login to their own patient).
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from typing import Any
 
@@ -44,6 +45,22 @@ def visible_to(user: User) -> ColumnElement[bool]:
     return false()
 
 
+def _visible_to_role(role: Role) -> ColumnElement[bool]:
+    """`visible_to` for any user of `role`, the user's id left as the bound parameter
+    `user_id`: for statements built once and run with each user's id (`_role_parameters`)."""
+    if role is Role.ADMIN:
+        return true()
+    if role is Role.THERAPIST:
+        return _PATIENTS.c.therapist_id == bindparam("user_id")
+    if role is Role.PATIENT:
+        return _PATIENTS.c.user_id == bindparam("user_id")
+    return false()
+
+
+def _role_parameters(user: User) -> dict[str, Any]:
+    return {} if user.role is Role.ADMIN else {"user_id": user.id}
+
+
 @dataclass(frozen=True)
 class PatientQuery:
     search: str | None = None
@@ -53,7 +70,47 @@ class PatientQuery:
     offset: int = 0
 
 
-_LIST_COLUMNS = [Patient.__table__.c[name] for name in PatientOut.model_fields]
+_PATIENTS = Patient.__table__
+_LIST_COLUMNS = [_PATIENTS.c[name] for name in PatientOut.model_fields]
+
+
+def _build_list_statements(
+    role: Role, include_archived: bool, by_therapist: bool, search: str | None
+) -> tuple[Select[Any], Select[Any]]:
+    """The count and the page of `list_patients` for one shape of query. The user's id, the
+    therapist, the limit and the offset are bound parameters; a search term is part of the
+    statement (its LIKE pattern is escaped as it is built)."""
+    t = _PATIENTS
+    conditions = [_visible_to_role(role)]
+    if not include_archived:
+        conditions.append(t.c.archived_at.is_(None))
+    if by_therapist:
+        conditions.append(t.c.therapist_id == bindparam("therapist_id"))
+    if search is not None:
+        conditions.append(
+            or_(
+                t.c.name.icontains(search, autoescape=True),
+                t.c.diagnosis.icontains(search, autoescape=True),
+            )
+        )
+    count = select(func.count()).select_from(t).where(*conditions)
+    page = (
+        select(*_LIST_COLUMNS)
+        .where(*conditions)
+        .order_by(func.lower(t.c.name), t.c.id)
+        .limit(bindparam("limit"))
+        .offset(bindparam("offset"))
+    )
+    return count, page
+
+
+@functools.cache
+def _list_statements(
+    role: Role, include_archived: bool, by_therapist: bool
+) -> tuple[Select[Any], Select[Any]]:
+    """`_build_list_statements` without a search, built once per shape: building them and
+    their cache keys cost more than running them. Searches are built each time."""
+    return _build_list_statements(role, include_archived, by_therapist, None)
 
 
 def list_patients(
@@ -65,28 +122,17 @@ def list_patients(
 
     The page comes back as plain rows of the columns a `PatientOut` shows (read, never
     changed: fifty tracked ORM objects cost more than the query), ordered by name, read in
-    index order (models.py: ix_patients_listing*)."""
-    conditions = [visible_to(user)]
-    if not query.include_archived:
-        conditions.append(Patient.archived_at.is_(None))
+    index order (models.py: ix_patients_listing*). The statements are Core statements on the
+    session's connection, in its transaction."""
+    term = query.search.strip() if query.search else None
+    shape = (user.role, query.include_archived, query.therapist_id is not None)
+    count, page = _build_list_statements(*shape, term) if term else _list_statements(*shape)
+    parameters = _role_parameters(user) | {"limit": query.limit, "offset": query.offset}
     if query.therapist_id is not None:
-        conditions.append(Patient.therapist_id == query.therapist_id)
-    if query.search:
-        term = query.search.strip()
-        conditions.append(
-            or_(
-                Patient.name.icontains(term, autoescape=True),
-                Patient.diagnosis.icontains(term, autoescape=True),
-            )
-        )
-    total = db.scalar(select(func.count()).select_from(Patient).where(*conditions)) or 0
-    rows = db.execute(
-        select(*_LIST_COLUMNS)
-        .where(*conditions)
-        .order_by(func.lower(Patient.name), Patient.id)
-        .limit(query.limit)
-        .offset(query.offset)
-    ).all()
+        parameters["therapist_id"] = query.therapist_id
+    connection = db.connection()
+    total = connection.execute(count, parameters).scalar() or 0
+    rows = connection.execute(page, parameters).all()
     record(
         db,
         AuditAction.PATIENT_LISTED,
@@ -102,11 +148,7 @@ def _by_id_as_seen_by_each_role(statement: Select[Any]) -> dict[Role, Select[Any
     nearly every request reads its patient this way, and building the statement anew each
     time (and its cache key) cost more than running it."""
     by_id = statement.where(Patient.id == bindparam("patient_id"))
-    return {
-        Role.ADMIN: by_id,
-        Role.THERAPIST: by_id.where(Patient.therapist_id == bindparam("user_id")),
-        Role.PATIENT: by_id.where(Patient.user_id == bindparam("user_id")),
-    }
+    return {role: by_id.where(_visible_to_role(role)) for role in Role}
 
 
 _PATIENT_AS_SEEN = _by_id_as_seen_by_each_role(select(Patient))
