@@ -16,7 +16,8 @@ later, without any work in the router:
    - the login dependency (`CurrentUser`, `CurrentAuth`, `RequestActor`...): 401, and 403
      where a role is required (`AdminUser`, `StaffUser`, `require_roles`) or, for POST, PUT,
      PATCH and DELETE, the CSRF header is checked;
-   - the database session (`SessionDep`): 503 `unavailable` when the database is down.
+   - the database session (`SessionDep`), or the login (which reads the session's row): 503
+     `unavailable` when the database is down.
    What only the feature knows (409 conflicts, 429, a machine's 503 `not_connected`) the
    router declares with `responses=errors(...)`, on the router or on one route:
 
@@ -286,7 +287,7 @@ def _automatic_errors(methods: set[str], dependant: Dependant) -> set[int]:
             getattr(call, "__name__", "").startswith("require_") for call in calls
         ):
             found.add(403)
-    if deps.get_db_session in calls:
+    if deps.get_db_session in calls or deps.get_auth in calls:
         found.add(503)
     return found
 

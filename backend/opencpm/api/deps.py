@@ -2,17 +2,24 @@
 
 How a request runs (the README's "Request model" says why)
 ----------------------------------------------------------
-A request the server admits (core/admission.py) does its database work in at most two short
-steps, each in one worker thread, each taking its connection late and giving it back before
-the thread is let go. No request ever holds a connection, a row lock or SQLite's write lock
-while it waits for a thread, the event loop or another request:
-1. authentication (`CurrentAuth`, `CurrentUser`, ...): the session row and its user in one
-   query, and the session's idle clock restarted when due (at most once a minute per session,
-   by one request); then the read transaction ends (`UnitOfWork.release`);
-2. the endpoint, then the unit of work's commit (or rollback), in the same thread: the route
-   class of `opencpm.api.routing.APIRouter` runs them together.
-Everything else a dependency does (cookies, CSRF, roles, the app's singletons) is plain code
-on the event loop, with no thread hop.
+A request the server admits (core/admission.py) does all its database work in one worker
+thread, taking its connection late and giving it back before the thread is let go. No request
+ever holds a connection, a row lock or SQLite's write lock while it waits for a thread, the
+event loop or another request. In that thread, in this order (the route class of
+`opencpm.api.routing.APIRouter` runs them):
+1. the login (`CurrentAuth`, `CurrentUser`, `RequestActor`, the roles of `require_roles`):
+   the session row and its user in one query, then the CSRF header and the roles
+   (`RequestLogin.check`). The session's idle clock is restarted when due (at most once a
+   minute per session, by one request), and that write is committed at once, before the
+   endpoint's own work;
+2. the endpoint, in the same transaction as the login's read;
+3. the unit of work's commit (or rollback).
+The login dependencies themselves run on the event loop and only note what is to be checked:
+they give the route `Deferred` values, which it replaces before calling the endpoint. A
+request refused before its endpoint runs (a 422, say) is authenticated first all the same
+(`RequestLogin.check_alone`): who may not call a route learns that, not how to call it.
+Everything else a dependency does (cookies, the app's singletons) is plain code on the event
+loop, with no thread hop.
 
 - `SettingsDep`, `PasswordsDep`, `DatabaseDep`: the app's configured singletons (app.state).
 - `SessionDep`: the request's SQLAlchemy session = the unit of work. It is committed after the
@@ -54,7 +61,7 @@ from opencpm.core.errors import CsrfFailed, Forbidden, Unauthorized
 from opencpm.core.security import Passwords, csrf_token_matches
 from opencpm.domain.audit.service import Actor
 from opencpm.domain.users.models import Role, User, UserSession
-from opencpm.domain.users.service import resolve_session
+from opencpm.domain.users.service import look_up_session, resolve_session
 
 SAFE_METHODS = frozenset({"GET", "HEAD", "OPTIONS", "TRACE"})
 
@@ -164,45 +171,118 @@ class AuthContext:
         return Actor(user_id=self.user.id, username=self.user.username, ip_address=self.ip_address)
 
 
-def get_auth(
-    request: Request, db: SessionDep, work: UnitOfWorkDep, settings: SettingsDep
-) -> AuthContext:
-    """Step 1 of a request (see the module): in one worker thread, read the session and its
-    user, restart its idle clock if due, and end that transaction, so that the connection is
-    back in the pool before the endpoint's thread is scheduled."""
-    token = request.cookies.get(settings.session_cookie_name)
-    try:
-        session = resolve_session(db, settings, token)
-        work.release()
-    except BaseException:
-        work.rollback()
-        raise
-    if session is None or token is None:
-        raise Unauthorized("not logged in or the session has expired")
-    if request.method not in SAFE_METHODS:
-        presented = request.headers.get(settings.csrf_header_name)
-        if not csrf_token_matches(settings, token, presented):
-            raise CsrfFailed(
-                f"state-changing requests need the {settings.csrf_header_name} header "
-                "from the login response"
-            )
-    return AuthContext(
-        user=session.user, session=session, token=token, ip_address=client_ip(request)
-    )
+class RequestLogin:
+    """The login of one request, checked in the endpoint's thread (see the module).
+
+    `get_auth` makes it on the event loop, without any I/O; `require_roles` adds the roles
+    the route needs. `check()` then authenticates, in the request's unit of work, in this
+    order: the session (401), the CSRF header of a state-changing method (403), the roles
+    (403); the first failure raises. Once it has let the request in, later calls return the
+    same AuthContext."""
+
+    def __init__(self, request: Request, work: UnitOfWork, settings: Settings) -> None:
+        self._request = request
+        self._work = work
+        self._settings = settings
+        self._roles: list[tuple[frozenset[Role], str]] = []
+        self._context: AuthContext | None = None
+        self.checked = False  # check() was called (whether it let the request in or not)
+
+    def require_roles(self, allowed: frozenset[Role], names: str) -> None:
+        self._roles.append((allowed, names))
+
+    def check(self) -> AuthContext:
+        if self._context is None:
+            self.checked = True
+            self._context = self._authenticate(self._work)
+        return self._context
+
+    def check_alone(self, database: Database) -> None:
+        """The same checks in a unit of work of their own, for a request refused before its
+        endpoint ran (a 422, say): who may not call the route learns that first."""
+        work = database.begin()
+        try:
+            self._authenticate(work)
+            work.commit()
+        except BaseException:
+            work.rollback()
+            raise
+        finally:
+            work.close()
+
+    def _authenticate(self, work: UnitOfWork) -> AuthContext:
+        request, settings = self._request, self._settings
+        token = request.cookies.get(settings.session_cookie_name)
+        session, touched = look_up_session(work.session, settings, token)
+        if touched:
+            work.release()  # the idle clock's write, committed before the endpoint's work
+        if session is None or token is None:
+            raise Unauthorized("not logged in or the session has expired")
+        if request.method not in SAFE_METHODS:
+            presented = request.headers.get(settings.csrf_header_name)
+            if not csrf_token_matches(settings, token, presented):
+                raise CsrfFailed(
+                    f"state-changing requests need the {settings.csrf_header_name} header "
+                    "from the login response"
+                )
+        for allowed, names in self._roles:
+            if session.user.role not in allowed:
+                raise Forbidden(f"this requires the role {names}")
+        return AuthContext(
+            user=session.user, session=session, token=token, ip_address=client_ip(request)
+        )
+
+
+request_login: ContextVar[RequestLogin | None] = ContextVar("opencpm_request_login", default=None)
+"""The login of the request being handled, once a dependency asked for it (`get_auth`)."""
+
+
+@dataclass(frozen=True)
+class Deferred:
+    """What a login dependency gives until the endpoint's thread has checked the login: the
+    route (api/routing.py) replaces it by `value()` (the AuthContext, its user or its actor)
+    before it calls the endpoint."""
+
+    login: RequestLogin
+    pick: Callable[[AuthContext], Any]
+
+    def value(self) -> Any:
+        return self.pick(self.login.check())
+
+
+def _whole(auth: AuthContext) -> AuthContext:
+    return auth
+
+
+def _user(auth: AuthContext) -> User:
+    return auth.user
+
+
+def _actor(auth: AuthContext) -> Actor:
+    return auth.actor
+
+
+async def get_auth(request: Request, work: UnitOfWorkDep, settings: SettingsDep) -> Deferred:
+    """The request's login, to be checked in the endpoint's thread (see the module): no
+    database work and no thread hop here."""
+    login = RequestLogin(request, work, settings)
+    request_login.set(login)
+    return Deferred(login, _whole)
 
 
 CurrentAuth = Annotated[AuthContext, Depends(get_auth)]
+_Login = Annotated[Deferred, Depends(get_auth)]  # what the dependencies below are given
 
 
-async def get_current_user(auth: CurrentAuth) -> User:
-    return auth.user
+async def get_current_user(auth: _Login) -> Deferred:
+    return Deferred(auth.login, _user)
 
 
 CurrentUser = Annotated[User, Depends(get_current_user)]
 
 
-async def get_request_actor(auth: CurrentAuth) -> Actor:
-    return auth.actor
+async def get_request_actor(auth: _Login) -> Deferred:
+    return Deferred(auth.login, _actor)
 
 
 RequestActor = Annotated[Actor, Depends(get_request_actor)]
@@ -213,10 +293,9 @@ def require_roles(*roles: Role) -> Any:
     allowed = frozenset(roles)
     names = ", ".join(sorted(role.value for role in allowed))
 
-    async def check_role(user: CurrentUser) -> User:
-        if user.role not in allowed:
-            raise Forbidden(f"this requires the role {names}")
-        return user
+    async def check_role(auth: _Login) -> Deferred:
+        auth.login.require_roles(allowed, names)
+        return Deferred(auth.login, _user)
 
     check_role.__name__ = f"require_{'_or_'.join(sorted(r.value for r in allowed))}"
     return Depends(check_role)

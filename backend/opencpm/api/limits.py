@@ -61,7 +61,7 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
     yield
 
 
-def get_seating(connection: HTTPConnection) -> Seating:
+async def get_seating(connection: HTTPConnection) -> Seating:
     seating = getattr(connection.app.state, "seating", None)
     if seating is None:
         raise ServiceUnavailable("the seat registry is not running")

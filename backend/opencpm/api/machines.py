@@ -61,7 +61,7 @@ MachineId = Annotated[int, Path(ge=1, le=MAX_DB_INT)]
 # --- the manager in the app -------------------------------------------------------------------
 
 
-def get_manager(connection: HTTPConnection) -> MachineManager:
+async def get_manager(connection: HTTPConnection) -> MachineManager:
     manager = getattr(connection.app.state, "machine_manager", None)
     if manager is None:
         raise ServiceUnavailable("the device manager is not running")
@@ -269,7 +269,7 @@ def _managed(manager: MachineManager, machine: Machine, ports: PortPolicy) -> in
     return machine.id
 
 
-def get_port_policy(settings: SettingsDep) -> PortPolicy:
+async def get_port_policy(settings: SettingsDep) -> PortPolicy:
     return PortPolicy.from_settings(settings)
 
 

@@ -95,19 +95,30 @@ def prescription_out(
     )
 
 
-@dataclass
+@dataclass(frozen=True)
 class ListFilters:
     """The query of both prescription listings."""
 
-    status: Annotated[PrescriptionStatus | None, Query()] = None
+    status: PrescriptionStatus | None = None
+    fits: bool | None = None
+    limit: int = 50
+    offset: int = 0
+
+
+async def list_filters(
+    status: Annotated[PrescriptionStatus | None, Query()] = None,
     fits: Annotated[
         bool | None, Query(description="false: only those that no longer fit the limits")
-    ] = None
-    limit: Annotated[int, Query(ge=1, le=100)] = 50
-    offset: Annotated[int, Query(ge=0, le=1_000_000)] = 0
+    ] = None,
+    limit: Annotated[int, Query(ge=1, le=100)] = 50,
+    offset: Annotated[int, Query(ge=0, le=1_000_000)] = 0,
+) -> ListFilters:
+    # A function, not the class itself as the dependency: FastAPI would call a class in a
+    # worker thread, a hop per request for four attribute writes.
+    return ListFilters(status=status, fits=fits, limit=limit, offset=offset)
 
 
-Filters = Annotated[ListFilters, Depends()]
+Filters = Annotated[ListFilters, Depends(list_filters)]
 
 
 def _page(

@@ -55,7 +55,7 @@ CHUNK_BYTES = 64 * 1024
 Id = Annotated[int | None, Query(ge=1, le=MAX_DB_INT)]
 
 
-def session_filters(
+async def session_filters(
     date_from: Annotated[
         IsoDate | None, Query(alias="from", description="first day (ISO date, inclusive)")
     ] = None,

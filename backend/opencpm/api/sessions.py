@@ -95,11 +95,15 @@ FilterId = Annotated[int | None, Query(ge=1, le=MAX_DB_INT)]
 # --- the runner in the app ------------------------------------------------------------------
 
 
-def get_runner(connection: HTTPConnection) -> SessionRunner:
+def runner_of(connection: HTTPConnection) -> SessionRunner:
     runner = getattr(connection.app.state, "session_runner", None)
     if runner is None:
         raise ServiceUnavailable("the session runner is not running")
     return runner  # type: ignore[no-any-return]  # app.state is untyped (Starlette)
+
+
+async def get_runner(connection: HTTPConnection) -> SessionRunner:
+    return runner_of(connection)
 
 
 RunnerDep = Annotated[SessionRunner, Depends(get_runner)]
@@ -400,7 +404,7 @@ async def comfort_command(
     note: str | None,
 ) -> dict[str, Any]:
     """ "Too much": hold at once, then record it on the running session (if any)."""
-    runner = get_runner(connection)
+    runner = runner_of(connection)
     event = await run_in_threadpool(
         runner.comfort, machine_id, client_key, actor=actor, pain=pain, note=note or ""
     )
@@ -411,7 +415,7 @@ async def back_off_command(
     connection: HTTPConnection, machine_id: int, client_key: str, actor: Actor, feed: float | None
 ) -> dict[str, Any]:
     """The therapist confirmed the back-off: stop, then gently back to the workpiece zero."""
-    runner = get_runner(connection)
+    runner = runner_of(connection)
 
     def back_off() -> dict[str, Any]:
         if feed is None:

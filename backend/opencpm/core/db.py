@@ -180,10 +180,11 @@ class UnitOfWork:
     The steps are methods rather than one `with` block because a web request takes them at
     different moments and in different threads (api/deps.py). No connection is taken until
     the first statement runs, and none is held between the steps:
-    - `release()` ends a read-only transaction early (after authentication): what was
-      executed is committed, the connection goes back to the pool, and the objects loaded so
-      far stay usable (`expire_on_commit=False`). Pending ORM changes are refused: only
-      `commit()` writes the request's changes;
+    - `release()` ends a transaction early (after the login restarted the session's idle
+      clock, before a long export is built): what was executed is committed, the
+      connection goes back to the pool, and the objects loaded so far stay usable
+      (`expire_on_commit=False`). Pending ORM changes are refused: only `commit()` writes
+      the request's changes;
     - `commit()` flushes and commits everything, once; `rollback()` discards it;
     - `close()` ends the session (no database I/O once committed or rolled back).
     This class holds the application's only commit.

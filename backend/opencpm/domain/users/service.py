@@ -15,7 +15,7 @@ from collections.abc import Callable
 from contextlib import AbstractContextManager, nullcontext
 from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
-from typing import Any, cast
+from typing import Any, NamedTuple, cast
 
 from sqlalchemy import and_, bindparam, case, delete, literal, or_, select, update
 from sqlalchemy.dialects.postgresql import insert as postgresql_insert
@@ -742,35 +742,43 @@ _SESSION_BY_TOKEN = (
 )
 
 
-def resolve_session(
+class SessionLookup(NamedTuple):
+    """A cookie's live session (None: no live session) and whether its idle clock was just
+    restarted (`touched`: an UPDATE the caller's transaction has not committed yet)."""
+
+    session: UserSession | None
+    touched: bool
+
+
+def look_up_session(
     db: Session,
     settings: Settings,
     token: str | None,
     *,
     now: datetime | None = None,
     touch: bool = True,
-) -> UserSession | None:
-    """The live session for a cookie token (its user loaded with it, in one query), or None
-    (unknown, revoked, idle, too old, or the account deactivated).
+) -> SessionLookup:
+    """The live session for a cookie token (its user loaded with it, in one query); None when
+    unknown, revoked, idle, too old, or the account deactivated.
 
     A live session's idle clock restarts (`touch`): at most every `touch_interval`, by one
     request per session in this process, with a conditional UPDATE that only moves it forward
-    (another process may have written it already). It is not an ORM change: the caller commits
-    it at once (api/deps.py releases the authentication's transaction right away), so no
+    (another process may have written it already). It is not an ORM change: the caller
+    commits it at once when `touched` (api/deps.py does, before the endpoint runs), so no
     request holds that row, or SQLite's write lock, while it does its own work.
     """
     if not token or len(token) > 128:
-        return None
+        return SessionLookup(None, False)
     now = now or utcnow()
     token_hash = hash_session_token(settings, token)
     session = db.scalar(_SESSION_BY_TOKEN, {"token_hash": token_hash})
     if session is None or session.revoked_at is not None:
-        return None
+        return SessionLookup(None, False)
     policy = SessionPolicy.from_settings(settings)
     if now >= session.expires_at or now - session.last_seen_at >= policy.idle_timeout:
-        return None
+        return SessionLookup(None, False)
     if not session.user.is_active:
-        return None
+        return SessionLookup(None, False)
     interval = policy.touch_interval
     if (
         touch
@@ -784,7 +792,21 @@ def resolve_session(
             .execution_options(synchronize_session=False)
         )
         set_committed_value(session, "last_seen_at", now)
-    return session
+        return SessionLookup(session, True)
+    return SessionLookup(session, False)
+
+
+def resolve_session(
+    db: Session,
+    settings: Settings,
+    token: str | None,
+    *,
+    now: datetime | None = None,
+    touch: bool = True,
+) -> UserSession | None:
+    """The live session for a cookie token, or None (`look_up_session` without `touched`;
+    the caller commits its unit of work soon, as a WebSocket's short checks do)."""
+    return look_up_session(db, settings, token, now=now, touch=touch).session
 
 
 def logout(db: Session, session: UserSession, *, actor: Actor) -> None:
