@@ -200,15 +200,8 @@ class RequestLogin:
     def check_alone(self, database: Database) -> None:
         """The same checks in a unit of work of their own, for a request refused before its
         endpoint ran (a 422, say): who may not call the route learns that first."""
-        work = database.begin()
-        try:
+        with database.work() as work:
             self._authenticate(work)
-            work.commit()
-        except BaseException:
-            work.rollback()
-            raise
-        finally:
-            work.close()
 
     def _authenticate(self, work: UnitOfWork) -> AuthContext:
         request, settings = self._request, self._settings

@@ -260,9 +260,16 @@ class Database:
     def unit_of_work(self) -> Iterator[Session]:
         """A session that commits when the block ends normally and rolls back on any error:
         one CLI command, background write or WebSocket check is one unit of work."""
+        with self.work() as work:
+            yield work.session
+
+    @contextmanager
+    def work(self) -> Iterator[UnitOfWork]:
+        """`unit_of_work` as the UnitOfWork itself, for a caller that also uses its steps
+        (`release()`)."""
         work = self.begin()
         try:
-            yield work.session
+            yield work
             work.commit()
         except BaseException:
             work.rollback()
